@@ -1,0 +1,226 @@
+"""The one typed config schema of the whole system, loaded from YAML.
+
+``load_config(path, overrides)`` reads a YAML file, applies ``--set key.path=value`` overrides and
+validates everything at once. Any problem raises ``ConfigError`` with one sentence naming the file,
+the key path, the value and what is allowed; the CLI turns it into exit code 2.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import Field, ValidationError, model_validator
+
+from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig
+from handover.configbase import Section
+from perception.config import CamerasConfig, PerceptionConfig
+
+log = logging.getLogger(__name__)
+
+PoseVec = list[float]
+
+DEFAULT_CONFIG_NAME = "default.yaml"
+
+
+class ConfigError(ValueError):
+    """A config file or override is unusable. The message is one sentence for the operator."""
+
+
+class TaskConfig(Section):
+    """The handover task: distances, tolerances and timeouts of the state machine."""
+
+    # The paper's standoff: 15 cm back from the grasp along its approach axis.
+    standoff_m: float = Field(default=0.15, ge=0.02, le=0.5)
+    # The paper's rule: abort when for this long no hand-object pair is seen in both views or the
+    # triangulation check fails.
+    no_object_timeout_s: float = Field(default=10.0, gt=0, le=600)
+    # A perception result older than this never moves the arm: the arm holds.
+    target_max_age_s: float = Field(default=0.5, gt=0, le=10)
+    # Holding on a stale target for this long aborts the trial.
+    stale_timeout_s: float = Field(default=3.0, gt=0, le=60)
+    # Close the gripper when the TCP is within these tolerances of the selected grasp.
+    grasp_pos_tol_m: float = Field(default=0.012, gt=0, le=0.1)
+    grasp_rot_tol_rad: float = Field(default=0.15, gt=0, le=1.0)
+    # A move (standoff, retract, deliver, home) has arrived when within these tolerances.
+    reach_pos_tol_m: float = Field(default=0.02, gt=0, le=0.2)
+    reach_rot_tol_rad: float = Field(default=0.15, gt=0, le=1.0)
+    # The target counts as stable (standoff -> grasping) when it moves slower than this ...
+    stable_speed_mps: float = Field(default=0.08, gt=0, le=2)
+    # ... for this long.
+    stable_time_s: float = Field(default=0.3, ge=0, le=10)
+    # A gripper that closes on nothing opens, backs off to the standoff and tries again this often.
+    max_grasp_retries: int = Field(default=2, ge=0, le=10)
+    # The object counts as withdrawn when it is this much farther from the robot base than the
+    # nearest it has been during the approach.
+    withdraw_m: float = Field(default=0.15, gt=0, le=2)
+    # Time limits of the phases; exceeding one aborts with the phase named.
+    approach_timeout_s: float = Field(default=15.0, gt=0, le=600)
+    grasp_timeout_s: float = Field(default=8.0, gt=0, le=600)
+    move_timeout_s: float = Field(default=15.0, gt=0, le=600)
+    # Where the object is put down (TCP pose, UR pose vector, base frame). With
+    # keep_grasp_orientation only its position is used, so a container stays as upright as it was held.
+    delivery_pose: PoseVec = Field(default=[0.10, -0.50, 0.20, 0.0, 3.1416, 0.0], min_length=6, max_length=6)
+    keep_grasp_orientation: bool = True
+    # Where the arm waits and returns to (TCP pose, UR pose vector, base frame).
+    home_pose: PoseVec = Field(default=[0.30, 0.0, 0.45, 1.2092, 1.2092, 1.2092], min_length=6, max_length=6)
+    # After grasping, the retract goes back to the standoff distance (the paper) and up by this.
+    retract_lift_m: float = Field(default=0.05, ge=0, le=0.5)
+    # The state machine's decision rate.
+    tick_hz: float = Field(default=50.0, gt=1, le=500)
+
+
+class ScriptedConfig(Section):
+    """A scripted person for the dry run without a simulator (cameras.type: scripted).
+
+    The person brings the object from ``start_m`` to ``handover_m`` at ``speed_mps``, holds it (or
+    sways by ``sway_m``) and lets go once the gripper holds it. ``behaviour`` picks a script.
+    """
+
+    behaviour: Literal["hold", "sway", "never", "withdraw"] = "hold"
+    start_m: list[float] = Field(default=[1.00, 0.0, 0.35], min_length=3, max_length=3)
+    handover_m: list[float] = Field(default=[0.62, 0.0, 0.35], min_length=3, max_length=3)
+    speed_mps: float = Field(default=0.5, gt=0, le=3)
+    delay_s: float = Field(default=0.5, ge=0, le=60)
+    sway_m: float = Field(default=0.03, ge=0, le=0.3)
+    sway_hz: float = Field(default=0.5, gt=0, le=5)
+    object_width_m: float = Field(default=0.07, gt=0, le=0.3)
+    # withdraw: the person pulls the object back this long after the arm starts to approach.
+    withdraw_after_s: float = Field(default=1.0, ge=0, le=60)
+
+
+class RunConfig(Section):
+    trials: int = Field(default=1, ge=1, le=10000)
+    out_dir: str = "runs"
+    seed: int = 0
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+
+class HandoverConfig(Section):
+    """The whole system's config: one file, every section validated together."""
+
+    run: RunConfig = RunConfig()
+    task: TaskConfig = TaskConfig()
+    cameras: CamerasConfig = CamerasConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    robot: RobotConfig = RobotConfig()
+    gripper: GripperConfig = GripperConfig()
+    control: ControlConfig = ControlConfig()
+    safety: SafetyConfig = SafetyConfig()
+    scripted: ScriptedConfig = ScriptedConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "HandoverConfig":
+        box = self.safety.workspace
+        for key in ("delivery_pose", "home_pose"):
+            p = getattr(self.task, key)[:3]
+            if any(v < lo or v > hi for v, lo, hi in zip(p, box.min_m, box.max_m)):
+                raise ValueError(f"task.{key} position {p} lies outside safety.workspace {box.min_m}..{box.max_m}")
+        return self
+
+
+def default_config_path() -> Path:
+    """The embedded default: the simulated cell (config/default.yaml of the source tree)."""
+    here = Path(__file__).resolve().parent.parent / "config" / DEFAULT_CONFIG_NAME
+    if here.is_file():
+        return here
+    return Path(str(resources.files("handover") / DEFAULT_CONFIG_NAME))
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``key.path=value`` to (path, value); the value is parsed as YAML (``0.2``, ``[1, 2]``, ``true``)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected key.path=value")
+    key, raw = text.split("=", 1)
+    path = [p for p in key.strip().split(".") if p]
+    if not path:
+        raise ConfigError(f"--set {text!r}: the key path is empty")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({exc.__class__.__name__})") from None
+    return path, value
+
+
+def _apply_override(data: dict[str, Any], path: list[str], value: Any, origin: str) -> None:
+    node: Any = data
+    for i, part in enumerate(path[:-1]):
+        child = node.get(part) if isinstance(node, dict) else None
+        if child is None:
+            child = {}
+            node[part] = child
+        if not isinstance(child, dict):
+            raise ConfigError(f"{origin}: {'.'.join(path[: i + 1])} is a value, not a section")
+        node = child
+    node[path[-1]] = value
+
+
+def _format_error(err: Mapping[str, Any], origin: str, data: Mapping[str, Any]) -> str:
+    loc = ".".join(str(p) for p in err.get("loc", ()) if p != "__root__")
+    kind = err.get("type", "")
+    value = err.get("input")
+    if kind == "extra_forbidden":
+        parent = loc.rsplit(".", 1)[0] if "." in loc else ""
+        allowed = _allowed_keys(parent)
+        where = f" in {parent}" if parent else ""
+        return f"{origin}: unknown key {loc!r}{where}; allowed keys: {', '.join(allowed)}"
+    msg = str(err.get("msg", "invalid value"))
+    msg = msg.replace("Value error, ", "")
+    if loc:
+        return f"{origin}: {loc} = {value!r}: {msg[0].lower() + msg[1:]}"
+    return f"{origin}: {msg}"
+
+
+def _allowed_keys(dotted: str) -> list[str]:
+    model: Any = HandoverConfig
+    for part in [p for p in dotted.split(".") if p]:
+        field = model.model_fields.get(part)
+        if field is None or not isinstance(field.annotation, type) or not issubclass(field.annotation, Section):
+            return []
+        model = field.annotation
+    return sorted(model.model_fields)
+
+
+def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> HandoverConfig:
+    """Load, override and validate. Reads one file; raises ``ConfigError`` (never a traceback-worthy error)."""
+    cfg_path = Path(path) if path is not None else default_config_path()
+    origin = str(cfg_path)
+    if not cfg_path.is_file():
+        raise ConfigError(f"config file {origin} does not exist")
+    try:
+        data = yaml.safe_load(cfg_path.read_text(encoding="utf-8")) or {}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {origin} cannot be read: {exc}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ConfigError(f"config file {origin} is not valid YAML{where}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {origin}: the top level must be a mapping of sections")
+    overrides = list(overrides)
+    for text in overrides:
+        key_path, value = parse_override(text)
+        _apply_override(data, key_path, value, f"--set {'.'.join(key_path)}")
+    try:
+        cfg = HandoverConfig.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors()
+        first = errors[0]
+        loc = ".".join(str(p) for p in first.get("loc", ()))
+        from_cli = any(o.split("=", 1)[0].strip() == loc for o in overrides)
+        where = f"--set {loc}" if from_cli else origin
+        message = _format_error(first, where, data)
+        if len(errors) > 1:
+            message += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
+        raise ConfigError(message) from None
+    log.debug("loaded config %s with %d overrides", origin, len(overrides))
+    return cfg
+
+
+def dump_config(cfg: HandoverConfig) -> str:
+    """The resolved config as YAML (written into every run folder)."""
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

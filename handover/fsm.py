@@ -1,0 +1,458 @@
+"""The handover state machine (``transitions.AsyncMachine``, queued), one trial at a time.
+
+How it avoids the library's traps: callbacks of one stage run concurrently and a new transition
+cancels callbacks still running, so no callback here waits on anything. State-entry callbacks only
+issue non-blocking commands (a setpoint, a gripper move started on the gripper's own thread). The
+decisions are made by ``step()``, called by the trial loop at ``task.tick_hz``: it reads the newest
+perception result and arm state, and fires at most one trigger per tick. Long operations (a gripper
+move) are futures that ``step()`` polls, so nothing is ever cancelled half-way by a transition.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from transitions.extensions.asyncio import AsyncMachine
+
+from control.errors import HardwareError
+from control.interface import Arm, ArmState, GripResult, Gripper, SafetyStatus
+from handover.config import TaskConfig
+from handover.geometry import pose_distance, pose_from_vector, translate_along_z
+from handover.latest import Latest
+from handover.records import RunRecords
+from handover.types import HandoverTarget, Mat4
+
+log = logging.getLogger(__name__)
+
+STATES = [
+    "idle",
+    "waiting_for_object",
+    "approaching",
+    "standoff",
+    "grasping",
+    "retracting",
+    "delivering",
+    "homing",
+    "done",
+    "aborted",
+    "stopped",
+]
+# States in which the arm acts on perception results.
+TRACKING_STATES = ("approaching", "standoff", "grasping")
+# States from which a trial can still be aborted.
+ACTIVE_STATES = ["waiting_for_object", "approaching", "standoff", "grasping", "retracting", "delivering"]
+
+TRANSITIONS: list[dict[str, Any]] = [
+    {"trigger": "begin", "source": "idle", "dest": "waiting_for_object"},
+    {"trigger": "object_seen", "source": "waiting_for_object", "dest": "approaching"},
+    {"trigger": "reached_standoff", "source": "approaching", "dest": "standoff"},
+    {"trigger": "stable", "source": "standoff", "dest": "grasping"},
+    {"trigger": "grasp_missed", "source": "grasping", "dest": "standoff"},
+    {"trigger": "grasped", "source": "grasping", "dest": "retracting"},
+    {"trigger": "retracted", "source": "retracting", "dest": "delivering"},
+    {"trigger": "delivered", "source": "delivering", "dest": "homing"},
+    {"trigger": "homed", "source": "homing", "dest": "done"},
+    {"trigger": "abort", "source": ACTIVE_STATES, "dest": "aborted"},
+    {"trigger": "go_home", "source": "aborted", "dest": "homing"},
+    {"trigger": "safety_stop", "source": [s for s in STATES if s not in ("done", "stopped")], "dest": "stopped"},
+]
+
+# A closed gripper narrower than this holds nothing (the 2F-85 pads touch at about 0 mm).
+MIN_HELD_WIDTH_M = 0.004
+# Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
+SPEED_SMOOTHING = 0.6
+
+
+def mermaid_diagram() -> str:
+    """The machine as a Mermaid state diagram (``handover fsm --diagram``)."""
+    lines = ["stateDiagram-v2", "    [*] --> idle"]
+    for t in TRANSITIONS:
+        sources = t["source"] if isinstance(t["source"], list) else [t["source"]]
+        for src in sources:
+            lines.append(f"    {src} --> {t['dest']}: {t['trigger']}")
+    lines += ["    done --> [*]", "    stopped --> [*]"]
+    return "\n".join(lines)
+
+
+@dataclass
+class TrialOutcome:
+    """What one trial ended as, for the run records."""
+
+    outcome: str = "failed"  # delivered | dropped | aborted | failed
+    failure: str = ""
+    t_s: float | None = None
+    grasped: bool = False
+    delivered: bool = False
+    grasp_attempts: int = 0
+    phases_s: dict[str, float] = field(default_factory=dict)
+    release_pose: Mat4 | None = None
+    final_state: str = ""
+
+
+class HandoverTask:
+    """The model of the machine: one handover trial, driven by ``step()``.
+
+    ``clock`` gives seconds on the same clock as the perception timestamps. The gripper is only
+    ever called on ``gripper_executor`` (one thread), so its blocking calls never touch the loop.
+    """
+
+    def __init__(
+        self,
+        *,
+        cfg: TaskConfig,
+        arm: Arm,
+        gripper: Gripper,
+        targets: Latest[HandoverTarget],
+        records: RunRecords,
+        clock: Callable[[], float],
+        gripper_executor: concurrent.futures.Executor,
+    ) -> None:
+        self.cfg = cfg
+        self.arm = arm
+        self.gripper = gripper
+        self.targets = targets
+        self.records = records
+        self.clock = clock
+        self._executor = gripper_executor
+        self.machine = AsyncMachine(
+            model=self,
+            states=STATES,
+            transitions=TRANSITIONS,
+            initial="idle",
+            queued=True,
+            auto_transitions=False,
+            send_event=True,
+            after_state_change="_after_state_change",
+        )
+        self.home_T = pose_from_vector(cfg.home_pose)
+        self.delivery_T = pose_from_vector(cfg.delivery_pose)
+        self._reset()
+
+    # ----------------------------------------------------------------------------- bookkeeping
+    def _reset(self) -> None:
+        now = self.clock()
+        self.outcome = TrialOutcome()
+        self._trial_start_s = now
+        self._state_since_s = now
+        self._last_valid_s = now  # the 10 s rule counts from the trial start
+        self._last_seq = -1
+        self._hold_since_s: float | None = None
+        self._stable_since_s: float | None = None
+        self._speed_mps: float = float("inf")
+        self._last_grasp_pos: tuple[float, Any] | None = None
+        self._min_object_range_m = float("inf")
+        self._grip_future: asyncio.Future[GripResult] | None = None
+        self._grip_kind = ""
+        self._approach_start_s: float | None = None
+        self._grasp_T: Mat4 | None = None
+        self._move_T: Mat4 | None = None
+        self._abort_reason = ""
+        self._abort_outcome = "aborted"
+        self._last_target: HandoverTarget | None = None
+
+    async def _after_state_change(self, event: Any) -> None:
+        now = self.clock()
+        src = event.transition.source
+        self.outcome.phases_s[src] = self.outcome.phases_s.get(src, 0.0) + (now - self._state_since_s)
+        self._state_since_s = now
+        reason = event.kwargs.get("reason", "")
+        self.records.event("transition", src=src, dst=self.state, trigger=event.event.name, reason=reason)
+        log.info("%s -> %s (%s)%s", src, self.state, event.event.name, f": {reason}" if reason else "")
+
+    def _time_in_state(self, now: float) -> float:
+        return now - self._state_since_s
+
+    # ----------------------------------------------------------------------------- state entry
+    def on_enter_approaching(self, event: Any) -> None:
+        self._approach_start_s = self.clock()
+
+    def on_enter_standoff(self, event: Any) -> None:
+        self._stable_since_s = None
+
+    def on_enter_retracting(self, event: Any) -> None:
+        # Back to the standoff distance along the approach axis (the paper), then a little up.
+        T = translate_along_z(self._grasp_T if self._grasp_T is not None else self.arm.state().T_base_tcp,
+                              -self.cfg.standoff_m)
+        T[2, 3] += self.cfg.retract_lift_m
+        self._command_move(T)
+
+    def on_enter_delivering(self, event: Any) -> None:
+        T = self.delivery_T.copy()
+        if self.cfg.keep_grasp_orientation:
+            T[:3, :3] = self.arm.state().T_base_tcp[:3, :3]
+        self._command_move(T)
+
+    def on_enter_homing(self, event: Any) -> None:
+        self.arm.set_hand_points(None, self.clock())
+        self._command_move(self.home_T)
+
+    def on_enter_aborted(self, event: Any) -> None:
+        self._abort_reason = event.kwargs.get("reason", "aborted")
+        self._abort_outcome = event.kwargs.get("outcome", "aborted")
+        self.arm.hold()
+        if not self.outcome.grasped:
+            # Nothing is held: open, so the fingers never clamp a hand on the way out.
+            self._start_grip("open")
+
+    def on_enter_stopped(self, event: Any) -> None:
+        # A protective or emergency stop: never move by itself; the operator must clear it.
+        self.arm.hold()
+
+    def _command_move(self, T: Mat4) -> None:
+        self._move_T = self.arm.set_target(T, stamp_s=self.clock(), tracking=False)
+
+    # ----------------------------------------------------------------------------- gripper
+    def _start_grip(self, kind: str) -> None:
+        fn = self.gripper.grasp if kind == "grasp" else self.gripper.open
+        loop = asyncio.get_running_loop()
+        self._grip_future = loop.run_in_executor(self._executor, fn)
+        self._grip_kind = kind
+        self.records.event("gripper", command=kind)
+
+    def _grip_done(self) -> GripResult | None:
+        """The finished gripper move, or None while it runs. Re-raises a gripper fault."""
+        fut = self._grip_future
+        if fut is None or not fut.done():
+            return None
+        self._grip_future = None
+        result = fut.result()  # HardwareError propagates to the run loop (exit 3)
+        self.records.event("gripper_result", command=self._grip_kind, object=result.object_detected,
+                           width_m=result.width_m)
+        return result
+
+    @property
+    def gripper_busy(self) -> bool:
+        return self._grip_future is not None and not self._grip_future.done()
+
+    # ----------------------------------------------------------------------------- perception
+    def _read_target(self, now: float) -> tuple[HandoverTarget | None, bool]:
+        """(newest target if fresh else None, whether a fresh result exists at all)."""
+        item = self.targets.get()
+        if item is None:
+            return None, False
+        tgt = item.value
+        if item.seq != self._last_seq:
+            self._last_seq = item.seq
+            self.records.event("perception", frame=tgt.frame_index, valid=tgt.valid, reason=tgt.reason,
+                               age_s=now - item.t_s, quality=tgt.quality)
+            if tgt.valid:
+                self._last_valid_s = item.t_s
+                self._update_speed(tgt)
+        if now - item.t_s > self.cfg.target_max_age_s:
+            return None, False
+        return (tgt if tgt.valid and tgt.T_base_grasp is not None else None), True
+
+    def _update_speed(self, tgt: HandoverTarget) -> None:
+        if tgt.T_base_grasp is None:
+            return
+        p = tgt.T_base_grasp[:3, 3].copy()
+        if tgt.v_base_mps is not None:
+            speed = float(np.linalg.norm(tgt.v_base_mps))
+        elif self._last_grasp_pos is not None and tgt.t_s > self._last_grasp_pos[0]:
+            t0, p0 = self._last_grasp_pos
+            speed = float(np.linalg.norm(p - p0) / (tgt.t_s - t0))
+        else:
+            speed = float("inf")
+        self._last_grasp_pos = (tgt.t_s, p)
+        if np.isfinite(self._speed_mps) and np.isfinite(speed):
+            self._speed_mps = SPEED_SMOOTHING * self._speed_mps + (1 - SPEED_SMOOTHING) * speed
+        else:
+            self._speed_mps = speed
+
+    async def _tracked_target(self, now: float) -> HandoverTarget | None:
+        """The target to act on in a tracking state, or None after holding/aborting as the rules say."""
+        tgt, fresh = self._read_target(now)
+        if now - self._last_valid_s > self.cfg.no_object_timeout_s:
+            await self.abort(reason=f"no hand-object pair in every view with a valid triangulation for "
+                                    f"{self.cfg.no_object_timeout_s:.0f} s")
+            return None
+        if tgt is None:
+            if self._hold_since_s is None:
+                self._hold_since_s = now
+                self.arm.hold()
+                why = "no valid hand-object pair" if fresh else "perception result stale"
+                self.records.event("hold", state=self.state, reason=why)
+            elif not fresh and now - self._hold_since_s > self.cfg.stale_timeout_s:
+                await self.abort(reason=f"perception stale for {now - self._hold_since_s:.1f} s")
+            return None
+        self._hold_since_s = None
+        if tgt.hand_points_base is not None:
+            self.arm.set_hand_points(tgt.hand_points_base, tgt.t_s)
+        if tgt.object_centroid_base is not None or tgt.T_base_grasp is not None:
+            p = tgt.object_centroid_base if tgt.object_centroid_base is not None else tgt.T_base_grasp[:3, 3]
+            rng = float(np.linalg.norm(np.asarray(p)[:2]))
+            self._min_object_range_m = min(self._min_object_range_m, rng)
+            if rng > self._min_object_range_m + self.cfg.withdraw_m:
+                await self.abort(reason=f"object withdrawn by {rng - self._min_object_range_m:.2f} m")
+                return None
+        self._last_target = tgt
+        return tgt
+
+    def _near(self, T_a: Mat4, T_b: Mat4, pos_tol_m: float, rot_tol_rad: float) -> bool:
+        d, a = pose_distance(T_a, T_b)
+        return d <= pos_tol_m and a <= rot_tol_rad
+
+    # ----------------------------------------------------------------------------- the tick
+    async def step(self) -> None:
+        """One decision tick. Raises ``HardwareError`` when the control thread has faulted."""
+        now = self.clock()
+        arm = self.arm.state()
+        for ev in self.arm.drain_events():
+            self.records.event("safety", kind=ev.kind, detail=ev.detail, **ev.data)
+        if arm.safety is SafetyStatus.FAULT:
+            raise HardwareError(arm.fault or "the robot connection was lost")
+        if arm.safety is not SafetyStatus.NORMAL and self.state not in ("stopped", "done"):
+            await self.safety_stop(reason=f"robot reports {arm.safety.value}")
+            return
+        handler = getattr(self, f"_step_{self.state}", None)
+        if handler is not None:
+            await handler(now, arm)
+
+    async def _step_waiting_for_object(self, now: float, arm: ArmState) -> None:
+        tgt, _ = self._read_target(now)
+        if tgt is not None:
+            await self.object_seen(reason=f"hand-object pair in frame {tgt.frame_index}")
+        elif now - self._last_valid_s > self.cfg.no_object_timeout_s:
+            await self.abort(reason=f"no hand-object pair in every view with a valid triangulation for "
+                                    f"{self.cfg.no_object_timeout_s:.0f} s")
+
+    async def _step_approaching(self, now: float, arm: ArmState) -> None:
+        if self._time_in_state(now) > self.cfg.approach_timeout_s:
+            await self.abort(reason=f"approach took longer than {self.cfg.approach_timeout_s:.0f} s")
+            return
+        tgt = await self._tracked_target(now)
+        if tgt is None or tgt.T_base_standoff is None:
+            return
+        sent = self.arm.set_target(tgt.T_base_standoff, stamp_s=tgt.t_s, v_base_mps=tgt.v_base_mps, tracking=True)
+        if self._near(arm.T_base_tcp, sent, self.cfg.reach_pos_tol_m, self.cfg.reach_rot_tol_rad) and \
+                self._near(sent, tgt.T_base_standoff, 1e-3, 1e-2):
+            await self.reached_standoff(reason="at the standoff pose")
+
+    async def _step_standoff(self, now: float, arm: ArmState) -> None:
+        if self._time_in_state(now) > self.cfg.approach_timeout_s:
+            await self.abort(reason=f"target not stable within {self.cfg.approach_timeout_s:.0f} s")
+            return
+        self._grip_done()  # a re-try's opening move may still be finishing
+        tgt = await self._tracked_target(now)
+        if tgt is None or tgt.T_base_standoff is None:
+            self._stable_since_s = None
+            return
+        self.arm.set_target(tgt.T_base_standoff, stamp_s=tgt.t_s, v_base_mps=tgt.v_base_mps, tracking=True)
+        aligned = self._near(arm.T_base_tcp, tgt.T_base_standoff, 2 * self.cfg.reach_pos_tol_m,
+                             2 * self.cfg.reach_rot_tol_rad)
+        if not aligned or self._speed_mps > self.cfg.stable_speed_mps or self.gripper_busy:
+            self._stable_since_s = None
+            return
+        if self._stable_since_s is None:
+            self._stable_since_s = now
+        if now - self._stable_since_s >= self.cfg.stable_time_s:
+            await self.stable(reason=f"target speed {self._speed_mps:.3f} m/s for {self.cfg.stable_time_s:.1f} s")
+
+    async def _step_grasping(self, now: float, arm: ArmState) -> None:
+        result = self._grip_done()
+        if result is not None and self._grip_kind == "grasp":
+            if result.object_detected:
+                self._grasp_T = arm.T_base_tcp.copy()
+                self.outcome.grasped = True
+                await self.grasped(reason=f"object held, width {result.width_m * 1000:.0f} mm")
+                return
+            if self.outcome.grasp_attempts > self.cfg.max_grasp_retries:
+                await self.abort(reason=f"gripper closed on nothing {self.outcome.grasp_attempts} times")
+                return
+            self._start_grip("open")
+            await self.grasp_missed(reason=f"gripper closed on nothing (attempt {self.outcome.grasp_attempts})")
+            return
+        if self._time_in_state(now) > self.cfg.grasp_timeout_s and not self.gripper_busy:
+            await self.abort(reason=f"grasp not reached within {self.cfg.grasp_timeout_s:.0f} s")
+            return
+        tgt = await self._tracked_target(now)
+        if tgt is None or tgt.T_base_grasp is None:
+            return
+        # Closed loop: the grasp follows the hand with every perception result, also while closing.
+        self.arm.set_target(tgt.T_base_grasp, stamp_s=tgt.t_s, v_base_mps=tgt.v_base_mps, tracking=True,
+                            near_hand_ok=True)
+        if not self.gripper_busy and self._near(arm.T_base_tcp, tgt.T_base_grasp, self.cfg.grasp_pos_tol_m,
+                                                 self.cfg.grasp_rot_tol_rad):
+            self.outcome.grasp_attempts += 1
+            self._start_grip("grasp")
+
+    async def _arrived(self, now: float, arm: ArmState) -> bool:
+        if self._move_T is None:
+            return False
+        if self._time_in_state(now) > self.cfg.move_timeout_s:
+            if self.state == "homing":
+                raise HardwareError(f"the arm did not reach the home pose within {self.cfg.move_timeout_s:.0f} s; "
+                                    "check the robot and the home pose in task.home_pose")
+            await self.abort(reason=f"{self.state} took longer than {self.cfg.move_timeout_s:.0f} s",
+                             outcome="dropped" if self.outcome.grasped else "aborted")
+            return False
+        return arm.settled and self._near(arm.T_base_tcp, self._move_T, self.cfg.reach_pos_tol_m,
+                                          self.cfg.reach_rot_tol_rad)
+
+    async def _step_retracting(self, now: float, arm: ArmState) -> None:
+        if not await self._arrived(now, arm):
+            return
+        width = await asyncio.get_running_loop().run_in_executor(self._executor, self.gripper.width_m)
+        if width < MIN_HELD_WIDTH_M:
+            self.outcome.grasped = False
+            await self.abort(reason="object dropped during the retract", outcome="dropped")
+            return
+        await self.retracted(reason="retracted with the object")
+
+    async def _step_delivering(self, now: float, arm: ArmState) -> None:
+        result = self._grip_done()
+        if result is not None and self._grip_kind == "open":
+            if self._approach_start_s is not None:
+                self.outcome.t_s = now - self._approach_start_s
+            self.outcome.delivered = True
+            await self.delivered(reason="object released at the delivery pose")
+            return
+        if not self.gripper_busy and await self._arrived(now, arm):
+            self.outcome.release_pose = arm.T_base_tcp.copy()
+            self._start_grip("open")
+
+    async def _step_homing(self, now: float, arm: ArmState) -> None:
+        self._grip_done()
+        if await self._arrived(now, arm) and not self.gripper_busy:
+            await self.homed(reason="at home")
+
+    async def _step_aborted(self, now: float, arm: ArmState) -> None:
+        await self.go_home(reason=self._abort_reason)
+
+    # ----------------------------------------------------------------------------- the trial
+    async def run_trial(self) -> TrialOutcome:
+        """Run one trial to ``done`` or ``stopped``. Blocks (awaits) for the whole trial.
+
+        Raises ``HardwareError`` on a control-thread fault or a gripper fault; the caller stops the
+        arm. Cancelling the task leaves the arm holding where it is.
+        """
+        if self.state != "idle":
+            raise RuntimeError("a HandoverTask runs one trial; make a new one for the next")
+        self._reset()
+        period_s = 1.0 / self.cfg.tick_hz
+        await self.begin(reason="trial started")
+        try:
+            while self.state not in ("done", "stopped"):
+                t0 = self.clock()
+                await self.step()
+                await asyncio.sleep(max(0.0, period_s - (self.clock() - t0)))
+        except BaseException:
+            self.arm.hold()
+            raise
+        out = self.outcome
+        out.final_state = self.state
+        now = self.clock()
+        out.phases_s[self.state] = out.phases_s.get(self.state, 0.0) + (now - self._state_since_s)
+        if self.state == "stopped":
+            out.outcome, out.failure = "failed", "safety stop: " + self.arm.state().safety.value
+        elif out.delivered:
+            out.outcome, out.failure = "delivered", ""
+        else:
+            out.outcome, out.failure = self._abort_outcome, self._abort_reason
+        return out

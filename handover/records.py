@@ -1,0 +1,161 @@
+"""Run records: every run writes a folder with its resolved config, events and summary.
+
+``events.jsonl`` is appended and flushed line by line, so a crash or a kill loses nothing already
+written; ``summary.json`` is rewritten atomically after every trial and once more at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handover.config import HandoverConfig, dump_config
+
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 1
+
+
+def default_run_dir(root: str | Path) -> Path:
+    """``<root>/<UTC time>/``, made unique if two runs start in the same second."""
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    base = Path(root) / stamp
+    out, n = base, 1
+    while out.exists():
+        out = base.with_name(f"{stamp}-{n}")
+        n += 1
+    return out
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return [_jsonable(v) for v in value.tolist()]
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return round(v, 6) if np.isfinite(v) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "value") and hasattr(value, "name"):  # enums
+        return value.value
+    return value
+
+
+@dataclass
+class TrialRecord:
+    """One trial of the summary (names as in the README's summary.json schema)."""
+
+    trial: int
+    object: str = ""
+    filled: bool = False
+    location: int | None = None
+    style: str = ""
+    seed: int = 0
+    outcome: str = "failed"  # delivered | dropped | aborted | failed
+    failure: str = ""
+    t_s: float | None = None  # robot starts moving towards the object -> object released at delivery
+    d_mm: float | None = None
+    scores: dict[str, float | None] = field(default_factory=dict)
+    hand_contacts: int | None = None
+    min_hand_clearance_m: float | None = None
+    phases_s: dict[str, float] = field(default_factory=dict)
+    grasp_attempts: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return _jsonable(self.__dict__)
+
+
+class RunRecords:
+    """The run folder. Thread-safe: the event loop, the worker and the control side may all log."""
+
+    def __init__(self, out_dir: Path, cfg: HandoverConfig, *, command: str, clock_s: Any = time.monotonic) -> None:
+        self.out_dir = out_dir
+        self._clock = clock_s
+        self._t0 = clock_s()
+        self._lock = threading.Lock()
+        self.command = command
+        self.trials: list[TrialRecord] = []
+        self.extra: dict[str, Any] = {}
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / "config.yaml").write_text(dump_config(cfg), encoding="utf-8")
+            self._events = open(out_dir / "events.jsonl", "a", encoding="utf-8", buffering=1)  # noqa: SIM115
+        except OSError as exc:
+            raise OSError(f"cannot write the run folder {out_dir}: {exc.strerror or exc}") from None
+        self._started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        self.event("run_started", command=command)
+
+    def event(self, kind: str, **data: Any) -> None:
+        """Append one event line: ``{"t_s": seconds since the run started, "kind": ..., ...}``."""
+        line = {"t_s": round(self._clock() - self._t0, 4), "kind": kind}
+        line.update(_jsonable(data))
+        text = json.dumps(line, separators=(",", ":"))
+        with self._lock:
+            if not self._events.closed:
+                self._events.write(text + "\n")
+
+    def add_trial(self, trial: TrialRecord) -> None:
+        with self._lock:
+            self.trials.append(trial)
+        self.write_summary()
+
+    def aggregate(self) -> dict[str, Any]:
+        trials = self.trials
+        n = len(trials)
+
+        def mean(key: str) -> float | None:
+            vals = [t.scores.get(key) for t in trials if t.scores.get(key) is not None]
+            return float(np.mean(vals)) if vals else None
+
+        times = [t.t_s for t in trials if t.outcome == "delivered" and t.t_s is not None]
+        contacts = [t.hand_contacts for t in trials if t.hand_contacts is not None]
+        return {
+            "G": mean("G"),
+            "D": mean("D"),
+            "delta": mean("delta"),
+            "gamma": mean("gamma"),
+            "gamma_5s": mean("gamma_5s"),
+            "mu": mean("mu"),
+            "median_t_s": float(np.median(times)) if times else None,
+            "hand_contacts": int(sum(contacts)) if contacts else (0 if n else None),
+            "trials": n,
+        }
+
+    def write_summary(self) -> None:
+        """Rewrite summary.json atomically (write a temporary file, then rename)."""
+        body = {
+            "schema": SCHEMA_VERSION,
+            "command": self.command,
+            "started_utc": self._started_utc,
+            "trials": [t.as_dict() for t in self.trials],
+            "aggregate": _jsonable(self.aggregate()),
+        }
+        with self._lock:
+            body.update(_jsonable(self.extra))
+            tmp = self.out_dir / "summary.json.tmp"
+            tmp.write_text(json.dumps(body, indent=2), encoding="utf-8")
+            os.replace(tmp, self.out_dir / "summary.json")
+
+    def close(self) -> None:
+        """Write the final summary and close the event log. Idempotent; never raises."""
+        try:
+            self.event("run_finished")
+            self.write_summary()
+        except OSError as exc:
+            log.error("could not write the run summary in %s: %s", self.out_dir, exc)
+        finally:
+            with self._lock:
+                if not self._events.closed:
+                    self._events.close()

@@ -1,0 +1,221 @@
+"""The state machine driven by scripted perception and fake robot parts through every path."""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from control.errors import HardwareError
+from control.interface import SafetyStatus
+from handover.config import HandoverConfig, TaskConfig
+from handover.fsm import STATES, HandoverTask, mermaid_diagram
+from handover.geometry import pose_from_vector
+from handover.latest import Latest
+from handover.records import RunRecords
+from handover.types import HandoverTarget
+from tests.fakes import FakeArm, FakeGripper, side_grasp_target
+
+OBJECT_P = np.array([0.60, 0.0, 0.35])
+
+FAST = dict(no_object_timeout_s=0.6, target_max_age_s=0.2, stale_timeout_s=0.4, stable_time_s=0.05,
+            approach_timeout_s=5.0, grasp_timeout_s=3.0, move_timeout_s=5.0, tick_hz=100.0)
+
+Script = Callable[[float], "HandoverTarget | None"]
+
+
+def still_person(t: float, i: int) -> HandoverTarget | None:
+    return side_grasp_target(OBJECT_P, t_s=time.monotonic(), frame_index=i)
+
+
+async def feed(targets: Latest[HandoverTarget], script, stop: asyncio.Event, hz: float = 50.0) -> None:
+    t0 = time.monotonic()
+    i = 0
+    while not stop.is_set():
+        tgt = script(time.monotonic() - t0, i)
+        if tgt is not None:
+            targets.put(tgt, tgt.t_s)
+        i += 1
+        await asyncio.sleep(1.0 / hz)
+
+
+async def run(tmp_path: Path, script, *, gripper: FakeGripper | None = None, arm: FakeArm | None = None,
+              during: Callable[[HandoverTask, FakeArm], None] | None = None, **task_kw):
+    task_cfg = TaskConfig(**{**FAST, **task_kw})
+    cfg = HandoverConfig(task=task_cfg)
+    records = RunRecords(tmp_path, cfg, command="test")
+    arm = arm or FakeArm(pose_from_vector(task_cfg.home_pose))
+    gripper = gripper or FakeGripper()
+    targets: Latest[HandoverTarget] = Latest("targets")
+    pool = concurrent.futures.ThreadPoolExecutor(1)
+    task = HandoverTask(cfg=task_cfg, arm=arm, gripper=gripper, targets=targets, records=records,
+                        clock=time.monotonic, gripper_executor=pool)
+    stop = asyncio.Event()
+    feeder = asyncio.create_task(feed(targets, script, stop))
+    watcher = None
+    if during is not None:
+        async def watch() -> None:
+            while True:
+                during(task, arm)
+                await asyncio.sleep(0.01)
+        watcher = asyncio.create_task(watch())
+    try:
+        out = await asyncio.wait_for(task.run_trial(), 20)
+    finally:
+        stop.set()
+        await feeder
+        if watcher:
+            watcher.cancel()
+        records.close()
+        pool.shutdown()
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    path = [e["dst"] for e in events if e["kind"] == "transition"]
+    return out, path, arm, gripper, events
+
+
+async def test_success_path_visits_every_phase(tmp_path: Path) -> None:
+    out, path, arm, gripper, events = await run(tmp_path, still_person)
+    assert out.outcome == "delivered", out
+    assert path == ["waiting_for_object", "approaching", "standoff", "grasping", "retracting", "delivering",
+                    "homing", "done"]
+    assert out.grasped and out.delivered and out.t_s is not None and out.t_s > 0
+    assert gripper.commands[-2:] == ["grasp", "open"]
+    # The grasp setpoints (and only they) may enter the hand zone.
+    assert any(near for _, near in arm.targets) and not arm.targets[0][1]
+    assert any(e["kind"] == "perception" for e in events)
+    assert set(out.phases_s) >= {"approaching", "grasping", "delivering"}
+
+
+async def test_no_person_aborts_after_the_timeout_and_goes_home(tmp_path: Path) -> None:
+    t0 = time.monotonic()
+    out, path, arm, _, _ = await run(tmp_path, lambda t, i: None)
+    assert out.outcome == "aborted" and "no hand-object pair" in out.failure
+    assert path == ["waiting_for_object", "aborted", "homing", "done"]
+    assert time.monotonic() - t0 >= FAST["no_object_timeout_s"]
+
+
+async def test_failed_triangulation_counts_as_no_pair(tmp_path: Path) -> None:
+    invalid = lambda t, i: side_grasp_target(OBJECT_P, t_s=time.monotonic(), frame_index=i, valid=False,  # noqa: E731
+                                            reason="reprojection 9.1 px > 5 px")
+    out, path, *_ = await run(tmp_path, invalid)
+    assert out.outcome == "aborted" and "triangulation" in out.failure
+    assert "approaching" not in path
+
+
+async def test_pair_lost_mid_approach_holds_then_aborts(tmp_path: Path) -> None:
+    def script(t: float, i: int):
+        valid = t < 0.3
+        return side_grasp_target(OBJECT_P, t_s=time.monotonic(), frame_index=i, valid=valid)
+    arm = FakeArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.3)
+    out, path, arm, _, events = await run(tmp_path, script, arm=arm)
+    assert out.outcome == "aborted" and "no hand-object pair" in out.failure
+    assert any(e["kind"] == "hold" for e in events)
+    assert arm.holds >= 1
+
+
+async def test_stale_perception_holds_the_arm_then_aborts(tmp_path: Path) -> None:
+    def script(t: float, i: int):
+        return still_person(t, i) if t < 0.3 else None  # perception stops producing
+    arm = FakeArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.3)
+    out, path, arm, _, events = await run(tmp_path, script, arm=arm, no_object_timeout_s=30.0)
+    assert out.outcome == "aborted" and "stale" in out.failure
+    holds = [e for e in events if e["kind"] == "hold"]
+    assert holds and holds[0]["reason"] == "perception result stale"
+
+
+async def test_stale_result_never_moves_the_arm(tmp_path: Path) -> None:
+    # Results stamped 1 s in the past are always older than target_max_age_s: no setpoint from them.
+    old = lambda t, i: side_grasp_target(OBJECT_P, t_s=time.monotonic() - 1.0, frame_index=i)  # noqa: E731
+    out, path, arm, _, _ = await run(tmp_path, old, no_object_timeout_s=0.5)
+    assert "approaching" not in path
+    home = pose_from_vector(TaskConfig().home_pose)
+    assert all(np.allclose(T, home) for T, _ in arm.targets)
+
+
+async def test_missed_grasp_retries_then_succeeds(tmp_path: Path) -> None:
+    tries = iter([False, True])
+    out, path, _, gripper, _ = await run(tmp_path, still_person, gripper=FakeGripper(holds=lambda: next(tries)))
+    assert out.outcome == "delivered" and out.grasp_attempts == 2
+    assert path[:6] == ["waiting_for_object", "approaching", "standoff", "grasping", "standoff", "grasping"]
+    assert gripper.commands[:3] == ["grasp", "open", "grasp"]
+
+
+async def test_missed_grasps_abort_after_the_retries(tmp_path: Path) -> None:
+    out, path, _, gripper, _ = await run(tmp_path, still_person, gripper=FakeGripper(holds=lambda: False),
+                                         max_grasp_retries=1)
+    assert out.outcome == "aborted" and "closed on nothing 2 times" in out.failure
+    assert gripper.commands.count("grasp") == 2
+    assert path[-3:] == ["aborted", "homing", "done"]
+
+
+async def test_withdrawn_object_makes_the_arm_back_off(tmp_path: Path) -> None:
+    def script(t: float, i: int):
+        p = OBJECT_P + np.array([max(0.0, t - 0.15) * 1.5, 0.0, 0.0])  # pulled away at 1.5 m/s
+        return side_grasp_target(p, t_s=time.monotonic(), frame_index=i)
+    arm = FakeArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.2)
+    out, path, arm, gripper, _ = await run(tmp_path, script, arm=arm)
+    assert out.outcome == "aborted" and "withdrawn" in out.failure
+    assert path[-3:] == ["aborted", "homing", "done"]
+    assert "grasp" not in gripper.commands
+    assert np.allclose(arm.T[:3, 3], pose_from_vector(TaskConfig().home_pose)[:3, 3], atol=0.03)
+
+
+async def test_protective_stop_enters_stopped_and_never_moves(tmp_path: Path) -> None:
+    n_targets: list[int] = []
+
+    def during(task: HandoverTask, arm: FakeArm) -> None:
+        if task.state == "standoff" and arm.safety is SafetyStatus.NORMAL:
+            arm.safety = SafetyStatus.PROTECTIVE_STOP
+            n_targets.append(len(arm.targets))
+    out, path, arm, _, _ = await run(tmp_path, still_person, during=during)
+    assert path[-1] == "stopped" and out.outcome == "failed" and "protective_stop" in out.failure
+    assert len(arm.targets) <= n_targets[0] + 1  # at most the setpoint of the tick in flight
+
+
+async def test_lost_connection_raises_hardware_error(tmp_path: Path) -> None:
+    def during(task: HandoverTask, arm: FakeArm) -> None:
+        if task.state == "approaching":
+            arm.safety, arm.fault = SafetyStatus.FAULT, "the robot connection was lost"
+    with pytest.raises(HardwareError, match="connection was lost"):
+        await run(tmp_path, still_person, during=during)
+
+
+async def test_gripper_fault_raises_hardware_error(tmp_path: Path) -> None:
+    g = FakeGripper()
+    g.fault_on_grasp = True
+    with pytest.raises(HardwareError, match="gripper fault"):
+        await run(tmp_path, still_person, gripper=g)
+
+
+async def test_object_dropped_during_retract(tmp_path: Path) -> None:
+    g = FakeGripper()
+
+    def during(task: HandoverTask, arm: FakeArm) -> None:
+        if task.state == "retracting":
+            g._width = 0.0  # the object slipped out: the fingers closed fully
+    out, path, *_ = await run(tmp_path, still_person, gripper=g, during=during)
+    assert out.outcome == "dropped" and not out.grasped
+
+
+async def test_standoff_waits_for_a_stable_target(tmp_path: Path) -> None:
+    def script(t: float, i: int):
+        sway = 0.05 * np.sin(2 * np.pi * 2.0 * t) if t < 1.0 else 0.0  # sways fast for 1 s, then still
+        return side_grasp_target(OBJECT_P + np.array([0, sway, 0]), t_s=time.monotonic(), frame_index=i)
+    out, path, _, _, events = await run(tmp_path, script, stable_time_s=0.2)
+    assert out.outcome == "delivered"
+    t_grasp = next(e["t_s"] for e in events if e.get("dst") == "grasping")
+    t_start = next(e["t_s"] for e in events if e.get("dst") == "waiting_for_object")
+    assert t_grasp - t_start > 0.9
+
+
+def test_mermaid_diagram_lists_every_state() -> None:
+    text = mermaid_diagram()
+    assert text.startswith("stateDiagram-v2")
+    for s in STATES:
+        assert s in text
