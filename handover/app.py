@@ -1,0 +1,302 @@
+"""The application: one asyncio process wiring cameras, perception, the state machine and control.
+
+Concurrency (the design's picture): a thread per camera -> stereo sync on the event loop -> one
+perception worker thread -> the state machine on the event loop -> the control thread. Hand-offs
+are ``Latest`` slots carrying capture timestamps; consumers drop what is stale.
+
+Every exit path - success, a failed trial, Ctrl-C, SIGTERM, a device fault, a bug - stops the arm
+first (``Arm.close``), then closes the other devices and flushes the run records.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.errors import HardwareError
+from control.interface import Arm, Gripper
+from handover.config import HandoverConfig
+from handover.errors import ExitCode, NotAvailableError
+from handover.fsm import HandoverTask, TrialOutcome
+from handover.latest import Latest
+from handover.records import RunRecords, TrialRecord
+from handover.scores import score_trial
+from handover.types import CameraFrame, HandoverTarget, StereoFrame
+from perception.cameras.base import Camera
+from perception.cameras.sync import StereoSync
+from perception.cameras.thread import CameraThread
+from perception.pipeline import PerceptionWorker, Perceiver
+
+log = logging.getLogger(__name__)
+
+FAULT_POLL_S = 0.1
+
+
+@dataclass
+class Cell:
+    """The devices of one run, built from config, not yet started."""
+
+    arm: Arm
+    gripper: Gripper
+    cameras: list[Camera]
+    perceiver: Perceiver
+    scene: Any = None  # the scripted person, when the cell is scripted
+    started: list[str] = field(default_factory=list)
+
+
+def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
+    """Build (not start) every device. Raises ConfigError/InputError/NotAvailableError/HardwareError."""
+    from control.factory import make_arm, make_gripper
+    from perception.cameras.factory import make_cameras
+
+    scene = None
+    probe = None
+    if cfg.perception.type == "scripted":
+        if cfg.cameras.type != "scripted":
+            raise NotAvailableError("perception.type scripted needs cameras.type scripted")
+        from sim.scripted import ScriptedPerson
+
+        scene = ScriptedPerson(cfg.scripted, seed=cfg.run.seed, clock=clock)
+        probe = scene.probe
+    elif cfg.perception.type in ("sim", "rgb"):
+        raise NotAvailableError(
+            f"perception.type {cfg.perception.type!r} is not available yet in this release; "
+            f"use perception.type: scripted"
+        )
+    cameras = make_cameras(cfg.cameras, clock=clock)
+    arm = make_arm(cfg.robot, cfg.control, cfg.safety, clock=clock)
+    gripper = make_gripper(cfg.gripper, object_probe=probe, clock=clock)
+    if scene is not None:
+        from sim.scripted import ScriptedPerceiver
+
+        perceiver: Perceiver = ScriptedPerceiver(scene, cfg.task, gripper)
+    else:  # pragma: no cover - guarded above until the real chain lands
+        raise NotAvailableError("no perception backend configured")
+    return Cell(arm=arm, gripper=gripper, cameras=cameras, perceiver=perceiver, scene=scene)
+
+
+class Runtime:
+    """Starts, runs and stops one cell. ``run()`` returns the process exit code."""
+
+    def __init__(self, cfg: HandoverConfig, cell: Cell, records: RunRecords, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self.cell = cell
+        self.records = records
+        self.clock = clock
+        self.frames: Latest[StereoFrame] = Latest("stereo_frames")
+        self.targets: Latest[HandoverTarget] = Latest("targets")
+        self.sync = StereoSync([c.calibration for c in cell.cameras], cfg.cameras.sync_tolerance_s)
+        self._camera_threads: list[CameraThread] = []
+        self._worker: PerceptionWorker | None = None
+        self._gripper_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gripper")
+        self._stop = asyncio.Event()
+        self._stop_reason = ""
+        self._ended_cameras: set[str] = set()
+        self._camera_error: BaseException | None = None
+        self._frame_queue: asyncio.Queue[CameraFrame] = asyncio.Queue(maxsize=64)
+
+    # ---------------------------------------------------------------- lifecycle
+    def request_stop(self, reason: str) -> None:
+        if not self._stop.is_set():
+            log.warning("stopping: %s", reason)
+            self._stop_reason = reason
+            self.records.event("stop_requested", reason=reason)
+            self._stop.set()
+
+    async def _start(self) -> None:
+        loop = asyncio.get_running_loop()
+        cell = self.cell
+        # The arm first: without a control thread nothing else is worth starting.
+        await asyncio.to_thread(cell.arm.start)
+        cell.started.append("arm")
+        await loop.run_in_executor(self._gripper_pool, cell.gripper.activate)
+        cell.started.append("gripper")
+        for cam in cell.cameras:
+            await asyncio.to_thread(cam.open)
+            cell.started.append(f"camera:{cam.name}")
+
+        def on_frame(frame: CameraFrame) -> None:
+            loop.call_soon_threadsafe(self._enqueue, frame)
+
+        def on_end(name: str, error: BaseException | None) -> None:
+            loop.call_soon_threadsafe(self._camera_ended, name, error)
+
+        for cam in cell.cameras:
+            th = CameraThread(cam, on_frame, timeout_s=self.cfg.cameras.frame_timeout_s, on_end=on_end)
+            th.start()
+            self._camera_threads.append(th)
+        self._worker = PerceptionWorker(cell.perceiver, self.frames, self.targets,
+                                        lambda: cell.arm.state().T_base_tcp, clock=self.clock)
+        self._worker.start()
+
+    def _enqueue(self, frame: CameraFrame) -> None:
+        try:
+            self._frame_queue.put_nowait(frame)
+        except asyncio.QueueFull:  # the loop is behind: drop the oldest, never block a camera
+            self._frame_queue.get_nowait()
+            self._frame_queue.put_nowait(frame)
+            self.sync.unmatched += 1
+
+    def _camera_ended(self, name: str, error: BaseException | None) -> None:
+        self._ended_cameras.add(name)
+        if error is not None and self._camera_error is None:
+            self._camera_error = error
+            self.request_stop(f"camera {name}: {error}")
+        elif error is None and not self._stop.is_set():
+            self.request_stop(f"camera {name}: end of stream")
+
+    async def _sync_loop(self) -> None:
+        while True:
+            frame = await self._frame_queue.get()
+            stereo = self.sync.push(frame)
+            if stereo is not None:
+                self.frames.put(stereo, stereo.t_s)
+
+    async def _fault_watch(self) -> None:
+        while True:
+            if self._worker is not None and self._worker.error is not None:
+                raise RuntimeError(f"the perception chain failed: {self._worker.error}") from self._worker.error
+            await asyncio.sleep(FAULT_POLL_S)
+
+    async def _shutdown(self) -> None:
+        """Stop the arm first, then everything else. Never raises."""
+        cell = self.cell
+        try:
+            await asyncio.to_thread(cell.arm.close)
+        except Exception:
+            log.exception("stopping the arm failed")
+        self.records.event("arm_stopped", stats=cell.arm.stats())
+        for th in self._camera_threads:
+            th.stop()
+        self.frames.close()
+        if self._worker is not None:
+            self._worker.stop()
+        for cam in cell.cameras:
+            cam.close()
+        try:
+            await asyncio.get_running_loop().run_in_executor(self._gripper_pool, cell.gripper.close)
+        except Exception:
+            log.exception("closing the gripper failed")
+        self._gripper_pool.shutdown(wait=False, cancel_futures=True)
+
+    # ---------------------------------------------------------------- the run
+    async def run(self) -> ExitCode:
+        """Run the configured trials. Returns the exit code; re-raises bugs after stopping the arm."""
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.request_stop, f"signal {signal.Signals(sig).name}")
+            except (NotImplementedError, RuntimeError):  # not the main thread (tests)
+                pass
+        helpers: list[asyncio.Task[None]] = []
+        code = ExitCode.OK
+        try:
+            await self._start()
+            helpers = [asyncio.create_task(self._sync_loop(), name="stereo-sync"),
+                       asyncio.create_task(self._fault_watch(), name="fault-watch")]
+            for i in range(self.cfg.run.trials):
+                if self._stop.is_set():
+                    break
+                outcome = await self._run_one(i, helpers[1])
+                if outcome is None:
+                    code = ExitCode.TASK_FAILED
+                    break
+                if outcome.final_state == "stopped":
+                    raise HardwareError("the robot is in a protective or emergency stop; clear it on the "
+                                        "teach pendant before the next run")
+                if outcome.outcome != "delivered":
+                    code = ExitCode.TASK_FAILED
+            if self._camera_error is not None:
+                raise HardwareError(str(self._camera_error)) if not isinstance(
+                    self._camera_error, HardwareError) else self._camera_error
+        finally:
+            for t in helpers:
+                t.cancel()
+            await self._shutdown()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
+            self.records.extra["cameras"] = {"stereo_frames": self.sync.paired, "unmatched_frames": self.sync.unmatched,
+                                             "frames_per_camera": {t.camera.name: t.frames for t in self._camera_threads}}
+            self.records.extra["perception"] = self._worker.stats() if self._worker else {}
+            self.records.extra["control"] = self.cell.arm.stats()
+            self.records.extra["stopped_by"] = self._stop_reason
+        return code
+
+    async def _run_one(self, index: int, fault_watch: asyncio.Task[None]) -> TrialOutcome | None:
+        """One trial, raced against a stop request and component faults. None when interrupted."""
+        self.cell.perceiver.reset()
+        self.records.event("trial_started", trial=index)
+        task = HandoverTask(cfg=self.cfg.task, arm=self.cell.arm, gripper=self.cell.gripper, targets=self.targets,
+                            records=self.records, clock=self.clock, gripper_executor=self._gripper_pool)
+        trial = asyncio.create_task(task.run_trial(), name=f"trial-{index}")
+        stopper = asyncio.create_task(self._stop.wait())
+        done, _ = await asyncio.wait({trial, stopper, fault_watch}, return_when=asyncio.FIRST_COMPLETED)
+        stopper.cancel()
+        if trial not in done:
+            trial.cancel()
+            self.cell.arm.hold()
+            try:
+                await trial
+            except (asyncio.CancelledError, Exception):
+                pass
+            if fault_watch in done:
+                fault_watch.result()  # re-raises the component's failure
+            self.records.event("trial_interrupted", trial=index, state=task.state, reason=self._stop_reason)
+            self.records.add_trial(TrialRecord(trial=index, outcome="aborted",
+                                               failure=f"interrupted: {self._stop_reason}",
+                                               phases_s=task.outcome.phases_s, seed=self.cfg.run.seed))
+            return None
+        try:
+            outcome = trial.result()
+        except Exception as exc:
+            self.records.add_trial(TrialRecord(trial=index, outcome="failed", failure=str(exc),
+                                               phases_s=task.outcome.phases_s, seed=self.cfg.run.seed + index))
+            raise
+        self.records.add_trial(self._trial_record(index, outcome))
+        self.records.event("trial_finished", trial=index, outcome=outcome.outcome, failure=outcome.failure,
+                           t_s=outcome.t_s)
+        return outcome
+
+    def _trial_record(self, index: int, out: TrialOutcome) -> TrialRecord:
+        scene = self.cell.scene
+        d_mm = None
+        clearance = None
+        if scene is not None:
+            if out.delivered and scene.released_at is not None:
+                target = np.asarray(self.cfg.task.delivery_pose[:2])
+                d_mm = float(np.linalg.norm(scene.released_at[:2] - target) * 1000.0)
+            if np.isfinite(scene.min_clearance_m):
+                clearance = float(scene.min_clearance_m)
+        scores = score_trial(grasped=out.grasped, delivered=out.delivered, t_s=out.t_s, d_mm=d_mm)
+        return TrialRecord(
+            trial=index, object="scripted_object" if scene is not None else "", style=self.cfg.scripted.behaviour
+            if scene is not None else "", seed=self.cfg.run.seed + index, outcome=out.outcome, failure=out.failure,
+            t_s=out.t_s, d_mm=d_mm, scores=scores.as_dict(), hand_contacts=None, min_hand_clearance_m=clearance,
+            phases_s=out.phases_s, grasp_attempts=out.grasp_attempts,
+        )
+
+
+def run_handover(cfg: HandoverConfig, out_dir: Path, *, command: str) -> tuple[ExitCode, RunRecords]:
+    """Build the cell, run it on a fresh event loop, always write the records. Blocks for the run."""
+    clock = time.monotonic
+    records = RunRecords(out_dir, cfg, command=command, clock_s=clock)
+    try:
+        cell = build_cell(cfg, clock=clock)
+        runtime = Runtime(cfg, cell, records, clock=clock)
+        code = asyncio.run(runtime.run())
+        return code, records
+    finally:
+        records.close()

@@ -1,0 +1,162 @@
+"""The command line: ``handover run|sim|bench|record|doctor|fsm`` (also ``python -m handover``).
+
+Thin on purpose: parse arguments, load the config, make one call into the library, and turn the
+expected failures into one sentence and an exit code (0 done, 1 task failed, 2 bad input,
+3 hardware) without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from handover.config import ConfigError, HandoverConfig, default_config_path, load_config
+from handover.errors import ExitCode, NotAvailableError, exit_code_for
+from handover.logs import add_file_log, setup_logging
+
+log = logging.getLogger("handover")
+
+
+def _config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help=f"config file (default: the simulated cell, {default_config_path()})")
+    p.add_argument("--set", metavar="KEY.PATH=VALUE", action="append", default=[], dest="overrides",
+                   help="override one config key, e.g. --set robot.host=192.168.1.10 (repeatable)")
+    p.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="override run.log_level")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="handover", description="Human-to-robot handover from stereo RGB cameras.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("run", help="run handovers on the configured cell (default: the embedded simulated cell)")
+    _config_args(p)
+    p.add_argument("--dry-run", action="store_true", help="replay a recording; the robot is the kinematic simulator")
+    p.add_argument("--recording", metavar="PATH", help="recording folder or RealSense file for --dry-run")
+    p.add_argument("--trials", type=int, metavar="N", help="number of handovers (default: run.trials)")
+    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<UTC time>/)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("sim", help="closed-loop handovers in the MuJoCo cell")
+    _config_args(p)
+    p.add_argument("--object", metavar="NAME")
+    p.add_argument("--location", type=int, choices=[1, 2, 3])
+    p.add_argument("--trials", type=int, metavar="N")
+    p.add_argument("--seed", type=int, metavar="S")
+    p.add_argument("--out", metavar="DIR")
+    p.add_argument("--video", action="store_true")
+    p.set_defaults(func=_not_yet("sim", "the MuJoCo simulator"))
+
+    p = sub.add_parser("bench", help="the benchmark protocol in simulation, with the paper's scores")
+    _config_args(p)
+    p.add_argument("--trials-per-config", type=int, metavar="K")
+    p.add_argument("--seed", type=int, metavar="S")
+    p.add_argument("--out", metavar="DIR")
+    p.set_defaults(func=_not_yet("bench", "the simulated benchmark"))
+
+    p = sub.add_parser("record", help="record both cameras and their calibration into a recording folder")
+    _config_args(p)
+    p.add_argument("--out", metavar="DIR", required=True)
+    p.add_argument("--seconds", type=float, metavar="S")
+    p.set_defaults(func=_not_yet("record", "RealSense capture"))
+
+    p = sub.add_parser("doctor", help="check every configured device without moving anything")
+    _config_args(p)
+    p.set_defaults(func=cmd_doctor)
+
+    p = sub.add_parser("fsm", help="the handover state machine")
+    p.add_argument("--diagram", action="store_true", help="print it as a Mermaid state diagram")
+    p.set_defaults(func=cmd_fsm)
+    return parser
+
+
+def _not_yet(command: str, what: str) -> Callable[[argparse.Namespace], ExitCode]:
+    def run(args: argparse.Namespace) -> ExitCode:
+        raise NotAvailableError(f"'handover {command}' is not available yet: {what} is not part of this release")
+    return run
+
+
+def _load(args: argparse.Namespace) -> HandoverConfig:
+    cfg = load_config(args.config, args.overrides)
+    level = args.log_level or cfg.run.log_level
+    logging.getLogger().setLevel(level)
+    return cfg
+
+
+def cmd_run(args: argparse.Namespace) -> ExitCode:
+    from handover.app import run_handover
+    from handover.records import default_run_dir
+
+    if args.dry_run or args.recording:
+        raise NotAvailableError("'handover run --dry-run --recording' is not available yet: replaying recordings "
+                                "comes with the real-camera perception; 'handover run' alone runs the scripted cell")
+    cfg = _load(args)
+    if args.trials is not None:
+        if args.trials < 1:
+            raise ConfigError(f"--trials {args.trials}: must be at least 1")
+        cfg = cfg.model_copy(update={"run": cfg.run.model_copy(update={"trials": args.trials})})
+    out_dir = Path(args.out) if args.out else default_run_dir(cfg.run.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    handler = add_file_log(out_dir / "run.log")
+    try:
+        code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run")
+    finally:
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    _print_summary(records.out_dir)
+    return code
+
+
+def _print_summary(out_dir: Path) -> None:
+    summary = json.loads((out_dir / "summary.json").read_text())
+    for t in summary["trials"]:
+        sc = t.get("scores") or {}
+        time_s = f"{t['t_s']:.2f} s" if t.get("t_s") is not None else "-"
+        d = f"{t['d_mm']:.0f} mm" if t.get("d_mm") is not None else "-"
+        scores = " ".join(f"{k}={v:.2f}" for k, v in sc.items() if v is not None)
+        why = f" ({t['failure']})" if t.get("failure") else ""
+        print(f"trial {t['trial']}: {t['outcome']}{why}; time {time_s}; delivery error {d}; {scores}")
+    print(f"run folder: {out_dir}")
+
+
+def cmd_doctor(args: argparse.Namespace) -> ExitCode:
+    from handover.doctor import run_doctor
+
+    cfg = _load(args)
+    rows = run_doctor(cfg)
+    width = max(len(r.name) for r in rows)
+    for r in rows:
+        print(f"{'ok  ' if r.ok else 'FAIL'}  {r.name:<{width}}  {r.detail}")
+    return ExitCode.OK if all(r.ok for r in rows) else ExitCode.HARDWARE
+
+
+def cmd_fsm(args: argparse.Namespace) -> ExitCode:
+    from handover.fsm import STATES, TRANSITIONS, mermaid_diagram
+
+    if args.diagram:
+        print(mermaid_diagram())
+    else:
+        print("states: " + ", ".join(STATES))
+        for t in TRANSITIONS:
+            print(f"  {t['trigger']}: {t['source']} -> {t['dest']}")
+    return ExitCode.OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    setup_logging()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        print("handover: interrupted", file=sys.stderr)
+        return int(ExitCode.TASK_FAILED)
+    except Exception as exc:
+        code = exit_code_for(exc)
+        if code is None:
+            raise
+        print(f"handover: {exc}", file=sys.stderr)
+        return int(code)

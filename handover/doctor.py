@@ -1,0 +1,76 @@
+"""``handover doctor``: check every configured device and file; reads, never moves."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from handover.config import HandoverConfig
+from handover.errors import InputError
+
+log = logging.getLogger(__name__)
+
+DAY_S = 86400.0
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    ok: bool
+    detail: str
+
+
+def _camera_checks(cfg: HandoverConfig) -> list[Check]:
+    rows: list[Check] = []
+    if cfg.cameras.type == "realsense":
+        try:
+            import pyrealsense2 as rs
+        except ImportError as exc:
+            return [Check("cameras", False, f"pyrealsense2 cannot be imported ({exc}); install libusb-1.0-0 and "
+                                            f"re-run make")]
+        present = {d.get_info(rs.camera_info.serial_number) for d in rs.context().query_devices()}
+        for v in cfg.cameras.views:
+            ok = v.serial in present
+            rows.append(Check(f"camera {v.name}", ok, f"RealSense {v.serial} connected" if ok else
+                              f"RealSense {v.serial or '(no serial set)'} not found (connected: "
+                              f"{', '.join(sorted(present)) or 'none'}); check the USB 3 cable or "
+                              f"cameras.views[].serial"))
+    else:
+        rows += [Check(f"camera {v.name}", True, f"{cfg.cameras.type} camera") for v in cfg.cameras.views]
+    from perception.cameras.calibration_file import load_calibration
+
+    for v in cfg.cameras.views:
+        if not v.calibration:
+            rows.append(Check(f"calibration {v.name}", cfg.cameras.type in ("scripted", "sim"),
+                              "built-in simulated cell" if cfg.cameras.type in ("scripted", "sim") else
+                              "no calibration file set in cameras.views[].calibration; run calibrate-handeye"))
+            continue
+        try:
+            load_calibration(v.calibration, v.name)
+        except InputError as exc:
+            rows.append(Check(f"calibration {v.name}", False, str(exc)))
+            continue
+        age_d = (time.time() - Path(v.calibration).stat().st_mtime) / DAY_S
+        rows.append(Check(f"calibration {v.name}", True, f"{v.calibration}, {age_d:.0f} days old"))
+    return rows
+
+
+def _weights_checks(cfg: HandoverConfig) -> list[Check]:
+    rec = cfg.perception.reconstruction
+    if rec.type != "stereoho":
+        return []
+    ok = bool(rec.weights) and Path(rec.weights).is_file()
+    return [Check("stereoho weights", ok, rec.weights if ok else
+                  f"perception.reconstruction.weights {rec.weights!r} is not a file")]
+
+
+def run_doctor(cfg: HandoverConfig) -> list[Check]:
+    """All checks, each a row. Network checks are bounded (5 s each); never raises for a device."""
+    from control.doctor import check_devices
+
+    rows = [Check(r.name, r.ok, r.detail) for r in check_devices(cfg.robot, cfg.gripper, timeout_s=5.0)]
+    rows += _camera_checks(cfg)
+    rows += _weights_checks(cfg)
+    return rows

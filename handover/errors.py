@@ -1,0 +1,35 @@
+"""Expected failures and their exit codes. Each carries one sentence for the operator."""
+
+from __future__ import annotations
+
+import enum
+
+from control.errors import HardwareError
+from handover.config import ConfigError
+
+
+class ExitCode(enum.IntEnum):
+    OK = 0  # the handover(s) were done
+    TASK_FAILED = 1  # a trial failed or was aborted, or the run was interrupted
+    BAD_INPUT = 2  # bad config, arguments, files or recordings
+    HARDWARE = 3  # a device is unreachable, faulted or stopped
+
+
+class InputError(ValueError):
+    """A file, recording or argument is unusable (exit code 2)."""
+
+
+class NotAvailableError(InputError):
+    """A capability that a later release brings; says so plainly (exit code 2)."""
+
+
+def exit_code_for(exc: BaseException) -> ExitCode | None:
+    """The exit code of an expected failure, or None for a bug (which keeps its traceback)."""
+    if isinstance(exc, (ConfigError, InputError)):
+        return ExitCode.BAD_INPUT
+    if isinstance(exc, HardwareError):
+        return ExitCode.HARDWARE
+    return None
+
+
+__all__ = ["ConfigError", "ExitCode", "HardwareError", "InputError", "NotAvailableError", "exit_code_for"]

@@ -1,0 +1,1 @@
+"""Cameras: one interface, backends chosen by ``cameras.type``, a thread per camera, stereo sync."""

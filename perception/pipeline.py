@@ -1,0 +1,85 @@
+"""The perception chain's interface and its worker thread.
+
+The worker waits for the newest stereo frame, runs the chain on it and publishes the resulting
+``HandoverTarget`` stamped with the frame's capture time. It never blocks the event loop or the
+control thread, and a frame that arrives while it is busy simply replaces the one waiting.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+
+import numpy as np
+
+from handover.latest import Latest
+from handover.types import HandoverTarget, Mat4, StereoFrame
+
+log = logging.getLogger(__name__)
+
+
+class Perceiver(ABC):
+    """Turns a stereo frame into a handover target (or an invalid target that says why)."""
+
+    @abstractmethod
+    def process(self, frame: StereoFrame, T_base_tcp: Mat4) -> HandoverTarget:
+        """Run the chain on one frame. ``T_base_tcp`` is the current gripper pose (grasp selection)."""
+
+    def reset(self) -> None:
+        """Forget tracked state (kept reconstruction, selected grasp): a new handover starts."""
+
+
+class PerceptionWorker:
+    """One thread running a ``Perceiver`` on the newest frame from ``frames``.
+
+    Exceptions inside the chain end the worker with ``error`` set; the owner reports it.
+    """
+
+    def __init__(self, perceiver: Perceiver, frames: Latest[StereoFrame], targets: Latest[HandoverTarget],
+                 tcp_pose: Callable[[], Mat4], *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.perceiver = perceiver
+        self._frames = frames
+        self._targets = targets
+        self._tcp_pose = tcp_pose
+        self._clock = clock
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self.latencies_s: list[float] = []
+        self.processed = 0
+        self._thread = threading.Thread(target=self._run, name="perception", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        seq = 0
+        try:
+            while not self._stop.is_set():
+                item = self._frames.wait_newer(seq, timeout_s=0.2)
+                if item is None:
+                    if self._frames.closed:
+                        return
+                    continue
+                seq = item.seq
+                t0 = self._clock()
+                target = self.perceiver.process(item.value, self._tcp_pose())
+                self.latencies_s.append(self._clock() - t0)
+                self.processed += 1
+                self._targets.put(target, target.t_s)
+        except Exception as exc:  # reported by the owner; perception must not die silently
+            self.error = exc
+            log.exception("the perception worker stopped")
+
+    def stats(self) -> dict[str, float]:
+        lat = np.asarray(self.latencies_s[-10000:]) * 1000.0
+        if lat.size == 0:
+            return {"frames": 0}
+        return {"frames": self.processed, "latency_p50_ms": float(np.percentile(lat, 50)),
+                "latency_p95_ms": float(np.percentile(lat, 95)), "latency_max_ms": float(lat.max())}
+
+    def stop(self, join_timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        self._thread.join(join_timeout_s)

@@ -1,0 +1,53 @@
+"""The command line as a user meets it: exit codes and one-sentence errors, never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "handover", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_help_for_every_subcommand() -> None:
+    for sub in ("run", "sim", "bench", "record", "doctor", "fsm"):
+        r = cli(sub, "--help")
+        assert r.returncode == 0 and "usage: handover " + sub in r.stdout
+
+
+def test_bad_config_is_exit_2_without_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("task:\n  standoff_m: 3.0\n")
+    r = cli("run", "--config", str(bad), "--out", str(tmp_path / "run"))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert f"{bad}: task.standoff_m = 3.0" in r.stderr
+
+
+def test_bad_set_is_exit_2() -> None:
+    r = cli("doctor", "--set", "robot.type=ur6")
+    assert r.returncode == 2 and "robot.type = 'ur6'" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("args", [["sim"], ["bench"], ["record", "--out", "x"],
+                                  ["run", "--dry-run", "--recording", "x"]])
+def test_later_capabilities_say_so_and_exit_2(args: list[str]) -> None:
+    r = cli(*args)
+    assert r.returncode == 2 and "not available yet" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_fsm_diagram() -> None:
+    r = cli("fsm", "--diagram")
+    assert r.returncode == 0 and r.stdout.startswith("stateDiagram-v2") and "grasping --> retracting" in r.stdout
+
+
+def test_calibrate_handeye_entry_point() -> None:
+    r = subprocess.run([sys.executable, "-m", "calibration", "solve", "x"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2 and "not available yet" in r.stderr
