@@ -29,6 +29,7 @@ from handover.errors import ExitCode, NotAvailableError
 from handover.fsm import HandoverTask, TrialOutcome
 from handover.latest import Latest
 from handover.records import RunRecords, TrialRecord
+from handover.scene import Scene, TrialMetrics, TrialSetup
 from handover.scores import score_trial
 from handover.types import CameraFrame, HandoverTarget, StereoFrame
 from perception.cameras.base import Camera
@@ -49,7 +50,7 @@ class Cell:
     gripper: Gripper
     cameras: list[Camera]
     perceiver: Perceiver
-    scene: Any = None  # the scripted person, when the cell is scripted
+    scene: Scene | None = None  # the scripted or simulated scene; a real cell has none
     started: list[str] = field(default_factory=list)
 
 
@@ -65,7 +66,8 @@ def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
             raise NotAvailableError("perception.type scripted needs cameras.type scripted")
         from sim.scripted import ScriptedPerson
 
-        scene = ScriptedPerson(cfg.scripted, seed=cfg.run.seed, clock=clock)
+        scene = ScriptedPerson(cfg.scripted, seed=cfg.run.seed, delivery_xy_m=tuple(cfg.task.delivery_pose[:2]),
+                               clock=clock)
         probe = scene.probe
     elif cfg.perception.type in ("sim", "rgb"):
         raise NotAvailableError(
@@ -102,6 +104,7 @@ class Runtime:
         self._stop = asyncio.Event()
         self._stop_reason = ""
         self._ended_cameras: set[str] = set()
+        self._shutting_down = False
         self._camera_error: BaseException | None = None
         self._frame_queue: asyncio.Queue[CameraFrame] = asyncio.Queue(maxsize=64)
 
@@ -149,6 +152,8 @@ class Runtime:
 
     def _camera_ended(self, name: str, error: BaseException | None) -> None:
         self._ended_cameras.add(name)
+        if self._shutting_down:
+            return
         if error is not None and self._camera_error is None:
             self._camera_error = error
             self.request_stop(f"camera {name}: {error}")
@@ -171,6 +176,7 @@ class Runtime:
     async def _shutdown(self) -> None:
         """Stop the arm first, then everything else. Never raises."""
         cell = self.cell
+        self._shutting_down = True
         try:
             await asyncio.to_thread(cell.arm.close)
         except Exception:
@@ -237,8 +243,9 @@ class Runtime:
 
     async def _run_one(self, index: int, fault_watch: asyncio.Task[None]) -> TrialOutcome | None:
         """One trial, raced against a stop request and component faults. None when interrupted."""
+        setup = self.cell.scene.begin_trial(index) if self.cell.scene is not None else None
         self.cell.perceiver.reset()
-        self.records.event("trial_started", trial=index)
+        self.records.event("trial_started", trial=index, **(setup.__dict__ if setup else {}))
         task = HandoverTask(cfg=self.cfg.task, arm=self.cell.arm, gripper=self.cell.gripper, targets=self.targets,
                             records=self.records, clock=self.clock, gripper_executor=self._gripper_pool)
         trial = asyncio.create_task(task.run_trial(), name=f"trial-{index}")
@@ -265,27 +272,24 @@ class Runtime:
             self.records.add_trial(TrialRecord(trial=index, outcome="failed", failure=str(exc),
                                                phases_s=task.outcome.phases_s, seed=self.cfg.run.seed + index))
             raise
-        self.records.add_trial(self._trial_record(index, outcome))
+        self.records.add_trial(self._trial_record(index, outcome, setup))
         self.records.event("trial_finished", trial=index, outcome=outcome.outcome, failure=outcome.failure,
                            t_s=outcome.t_s)
         return outcome
 
-    def _trial_record(self, index: int, out: TrialOutcome) -> TrialRecord:
+    def _trial_record(self, index: int, out: TrialOutcome, setup: TrialSetup | None) -> TrialRecord:
         scene = self.cell.scene
-        d_mm = None
-        clearance = None
-        if scene is not None:
-            if out.delivered and scene.released_at is not None:
-                target = np.asarray(self.cfg.task.delivery_pose[:2])
-                d_mm = float(np.linalg.norm(scene.released_at[:2] - target) * 1000.0)
-            if np.isfinite(scene.min_clearance_m):
-                clearance = float(scene.min_clearance_m)
-        scores = score_trial(grasped=out.grasped, delivered=out.delivered, t_s=out.t_s, d_mm=d_mm)
+        m = scene.trial_metrics() if scene is not None else TrialMetrics()
+        filled = bool(setup and setup.filled)
+        scores = score_trial(grasped=out.grasped, delivered=out.delivered, t_s=out.t_s, d_mm=m.d_mm, filled=filled,
+                             delivered_mass_ratio=m.delivered_mass_ratio)
         return TrialRecord(
-            trial=index, object="scripted_object" if scene is not None else "", style=self.cfg.scripted.behaviour
-            if scene is not None else "", seed=self.cfg.run.seed + index, outcome=out.outcome, failure=out.failure,
-            t_s=out.t_s, d_mm=d_mm, scores=scores.as_dict(), hand_contacts=None, min_hand_clearance_m=clearance,
-            phases_s=out.phases_s, grasp_attempts=out.grasp_attempts,
+            trial=index, object=setup.object if setup else "", filled=filled,
+            location=setup.location if setup else None, style=setup.style if setup else "",
+            seed=setup.seed if setup else self.cfg.run.seed + index, outcome=out.outcome, failure=out.failure,
+            t_s=out.t_s, d_mm=m.d_mm if out.delivered else None, scores=scores.as_dict(),
+            hand_contacts=m.hand_contacts, min_hand_clearance_m=m.min_hand_clearance_m, phases_s=out.phases_s,
+            grasp_attempts=out.grasp_attempts,
         )
 
 

@@ -7,7 +7,9 @@ seconds on the process's monotonic clock (``handover.clock``) unless a name says
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -62,6 +64,9 @@ class CameraFrame:
     t_s: float
     image: Image
     depth_m: NDArray[np.float32] | None = None
+    # Simulator only: ground truth at the capture instant (masks, boxes, wrist pose), for the
+    # ground-truth perception backend. Real cameras leave it None.
+    truth: Mapping[str, Any] | None = None
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ import numpy as np
 from control.interface import Gripper
 from handover.config import ScriptedConfig, TaskConfig
 from handover.geometry import translate_along_z
+from handover.scene import TrialMetrics, TrialSetup
 from handover.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
 from perception.cameras.base import Camera
 from perception.pipeline import Perceiver
@@ -40,8 +41,11 @@ WITHDRAW_SPEED_MPS = 0.8
 class ScriptedPerson:
     """The person and the object of one trial. Thread-safe: read by the worker, the gripper probe."""
 
-    def __init__(self, cfg: ScriptedConfig, *, seed: int, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, cfg: ScriptedConfig, *, seed: int, delivery_xy_m: tuple[float, float] = (0.0, 0.0),
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
+        self.seed = seed
+        self.delivery_xy_m = np.asarray(delivery_xy_m, dtype=np.float64)
         self._clock = clock
         self._lock = threading.Lock()
         self._rng = np.random.default_rng(seed)
@@ -54,9 +58,24 @@ class ScriptedPerson:
             self.attached = False
             self.released_at: np.ndarray | None = None
             self._attach_offset: np.ndarray | None = None
+            self._closed_on: tuple[Mat4, np.ndarray] | None = None
             self._approach_seen_s: float | None = None
             self.min_clearance_m = float("inf")
             self._last_tcp: Mat4 | None = None
+
+    def begin_trial(self, index: int) -> TrialSetup:
+        self.reset()
+        return TrialSetup(object="scripted_object", filled=False, location=None, style=self.cfg.behaviour,
+                          seed=self.seed + index)
+
+    def trial_metrics(self) -> TrialMetrics:
+        """Delivery error and hand clearance; contacts are unknown without contact physics."""
+        with self._lock:
+            d_mm = None
+            if self.released_at is not None:
+                d_mm = float(np.linalg.norm(self.released_at[:2] - self.delivery_xy_m) * 1000.0)
+            clearance = self.min_clearance_m if np.isfinite(self.min_clearance_m) else None
+        return TrialMetrics(d_mm=d_mm, hand_contacts=None, min_hand_clearance_m=clearance)
 
     def _scripted_position(self, t: float) -> np.ndarray:
         start = np.asarray(self.cfg.start_m)
@@ -105,10 +124,12 @@ class ScriptedPerson:
             if not self.attached and self.released_at is None:
                 clearance = float(np.min(np.linalg.norm(self.hand_points(p) - T_base_tcp[:3, 3], axis=1)))
                 self.min_clearance_m = min(self.min_clearance_m, clearance)
-                near = float(np.linalg.norm(T_base_tcp[:3, 3] - p)) <= GRASP_CAPTURE_RADIUS_M
-                if near and gripper_width_m <= self.cfg.object_width_m + CLOSED_ON_OBJECT_TOL_M:
-                    self.attached = True  # the person feels the pull and lets go
-                    self._attach_offset = T_base_tcp[:3, :3].T @ (p - T_base_tcp[:3, 3])
+                if self._closed_on is not None and gripper_width_m <= self.cfg.object_width_m + CLOSED_ON_OBJECT_TOL_M:
+                    # The fingers closed on the object where the probe found it: the person feels
+                    # the pull and lets go.
+                    T_tcp, p_then = self._closed_on
+                    self.attached = True
+                    self._attach_offset = T_tcp[:3, :3].T @ (p_then - T_tcp[:3, 3])
                     log.info("the person let go: the gripper holds the object")
             elif self.attached and gripper_width_m > self.cfg.object_width_m + 2 * CLOSED_ON_OBJECT_TOL_M:
                 self.attached = False
@@ -124,6 +145,8 @@ class ScriptedPerson:
             return None
         p = self.object_position(self._clock(), tcp)
         if self.released_at is None and float(np.linalg.norm(tcp[:3, 3] - p)) <= GRASP_CAPTURE_RADIUS_M:
+            with self._lock:
+                self._closed_on = (tcp.copy(), p.copy())
             return self.cfg.object_width_m
         return None
 

@@ -40,7 +40,7 @@ def make_runtime(tmp_path: Path, order: list[str], **scripted_kw) -> tuple[Runti
     cfg = cfg.model_copy(update={"scripted": cfg.scripted.model_copy(update=scripted_kw)})
     arm = FakeArm(pose_from_vector(cfg.task.home_pose), speed_mps=1.5)
     arm.close = lambda: order.append("arm")  # type: ignore[method-assign]
-    person = ScriptedPerson(cfg.scripted, seed=0)
+    person = ScriptedPerson(cfg.scripted, seed=0, delivery_xy_m=tuple(cfg.task.delivery_pose[:2]))
     gripper = OrderedGripper(order, person)
     cameras = make_cameras(cfg.cameras)
     for cam in cameras:
