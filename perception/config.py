@@ -55,22 +55,76 @@ class ReconstructionConfig(Section):
     reset_after_failures: int = Field(default=10, ge=1, le=1000)
     weights: str = ""  # StereoHO checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
+    # Visual hull: the hand occludes the object in some view, which leaves holes in the object mask.
+    # True: an object voxel needs the hand-or-object mask in every view and the object mask in at
+    # least one (occlusion-aware carving); False: the object mask in every view (plain carving,
+    # which cuts away the object behind the fingers).
+    occlusion_aware: bool = True
+    # A reconstruction with fewer hand or object points than this (after outlier removal) is empty.
+    min_points: int = Field(default=10, ge=4, le=100000)
+    # Depth backend: readings outside this range are sensor noise (D435i: ~0.1 m min range).
+    depth_min_m: float = Field(default=0.1, ge=0.0, le=2.0)
+    depth_max_m: float = Field(default=3.0, gt=0.1, le=20.0)
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "ReconstructionConfig":
+        if self.voxel_m * 4 > self.cube_m:
+            raise ValueError(f"voxel_m ({self.voxel_m}) must be at most cube_m / 4 ({self.cube_m / 4})")
+        if self.depth_max_m <= self.depth_min_m:
+            raise ValueError(f"depth_max_m ({self.depth_max_m}) must exceed depth_min_m ({self.depth_min_m})")
+        return self
 
 
 class GraspConfig(Section):
     num_candidates: int = Field(default=200, ge=1, le=5000)
     max_width_m: float = Field(default=0.085, gt=0, le=0.3)  # Robotiq 2F-85 stroke
+    # The opening must exceed the object's width along the closing axis by at least this (in total).
     width_margin_m: float = Field(default=0.01, ge=0, le=0.05)
     friction_coeff: float = Field(default=0.5, gt=0, le=2.0)
+    # Grasp frame: the origin is the point between the fingertips (the control TCP), the fingers
+    # reach finger_depth_m back from it to the palm, the contacts lie grasp_depth_m behind the tips.
     finger_depth_m: float = Field(default=0.04, gt=0, le=0.2)
+    grasp_depth_m: float = Field(default=0.01, ge=0, le=0.1)
+    finger_width_m: float = Field(default=0.022, gt=0, le=0.1)  # 2F-85 pad width (along y)
+    palm_width_m: float = Field(default=0.04, gt=0, le=0.2)  # gripper body thickness (along y)
     # Hand-clearance box in the grasp frame (the reference: x +-0.035, y +-0.01, z -0.15..0.20).
     clearance_half_x_m: float = Field(default=0.035, gt=0, le=0.3)
     clearance_half_y_m: float = Field(default=0.01, gt=0, le=0.3)
     clearance_z_min_m: float = Field(default=-0.15, ge=-1.0, le=0)
     clearance_z_max_m: float = Field(default=0.20, ge=0, le=1.0)
+    # No hand points means the clearance cannot be checked: plan nothing rather than risk the hand.
+    require_hand_points: bool = True
+    # Sampling: num_candidates * sample_factor raw grasps, approach_samples approach directions
+    # (evenly around the closing axis) per contact pair; the best num_candidates are kept.
+    sample_factor: int = Field(default=4, ge=1, le=50)
+    approach_samples: int = Field(default=8, ge=1, le=64)
+    normal_neighbours: int = Field(default=12, ge=4, le=64)  # k of the PCA normal estimate
+    # A second contact lies within this of the closing line (at least the cloud's point spacing).
+    contact_radius_m: float = Field(default=0.005, gt=0, le=0.05)
+    min_object_points: int = Field(default=10, ge=4, le=100000)
+    seed: int = Field(default=0, ge=0)  # sampling is deterministic per cloud, for repeatable plans
+    # Score = weighted mean of antipodality, width margin, centring and approach alignment (0..1).
+    weight_antipodal: float = Field(default=0.4, ge=0, le=1.0)
+    weight_width: float = Field(default=0.2, ge=0, le=1.0)
+    weight_centre: float = Field(default=0.2, ge=0, le=1.0)
+    weight_approach: float = Field(default=0.2, ge=0, le=1.0)
+    # With an approach hint, grasps whose approach deviates more than this from it are dropped
+    # (pi/2: the gripper never has to come round the object toward the robot).
+    approach_max_angle_rad: float = Field(default=1.5708, gt=0, le=3.1416)
     # Selection: cost = position distance + rotation_weight * angle; switch only if better by this.
     rotation_weight_m_per_rad: float = Field(default=0.05, ge=0, le=1.0)
     hysteresis_m: float = Field(default=0.02, ge=0, le=0.5)
+    standoff_m: float = Field(default=0.15, ge=0.0, le=0.5)  # the paper: 15 cm back along approach
+
+    @model_validator(mode="after")
+    def _geometry(self) -> "GraspConfig":
+        if self.grasp_depth_m >= self.finger_depth_m:
+            raise ValueError(f"grasp_depth_m ({self.grasp_depth_m}) must be less than finger_depth_m ({self.finger_depth_m})")
+        if self.width_margin_m >= self.max_width_m:
+            raise ValueError(f"width_margin_m ({self.width_margin_m}) must be less than max_width_m ({self.max_width_m})")
+        if self.weight_antipodal + self.weight_width + self.weight_centre + self.weight_approach <= 0:
+            raise ValueError("at least one of the grasp score weights must be positive")
+        return self
 
 
 class PerceptionConfig(Section):
