@@ -114,7 +114,6 @@ class GraspConfig(Section):
     # Selection: cost = position distance + rotation_weight * angle; switch only if better by this.
     rotation_weight_m_per_rad: float = Field(default=0.05, ge=0, le=1.0)
     hysteresis_m: float = Field(default=0.02, ge=0, le=0.5)
-    standoff_m: float = Field(default=0.15, ge=0.0, le=0.5)  # the paper: 15 cm back along approach
 
     @model_validator(mode="after")
     def _geometry(self) -> "GraspConfig":

@@ -51,7 +51,8 @@ class GraspSelector:
 
     ``reachable(T_base_tcp) -> bool`` (e.g. an IK check from control) is called lazily, nearest
     grasps first, for the grasp and its standoff; it must be fast and must not block. The
-    workspace box (base frame, metres) applies to both positions. The previous choice is kept
+    workspace box (base frame, metres) applies to both positions. ``standoff_m`` is the task's
+    standoff distance (``task.standoff_m``) back along the approach axis. The previous choice is kept
     while it stays valid and no other grasp is nearer by more than ``hysteresis_m``. Not
     thread-safe; call ``reset`` at the start of every handover.
     """
@@ -63,8 +64,12 @@ class GraspSelector:
         reachable: Callable[[Mat4], bool] | None = None,
         workspace_min_m: ArrayLike | None = None,
         workspace_max_m: ArrayLike | None = None,
+        standoff_m: float = 0.15,
     ) -> None:
+        if not np.isfinite(standoff_m) or standoff_m < 0:
+            raise ValueError(f"standoff_m must be a non-negative distance, got {standoff_m}")
         self.cfg = cfg
+        self.standoff_m = standoff_m
         self.reachable = reachable
         self.ws_min = None if workspace_min_m is None else np.asarray(workspace_min_m, dtype=np.float64).reshape(3)
         self.ws_max = None if workspace_max_m is None else np.asarray(workspace_max_m, dtype=np.float64).reshape(3)
@@ -91,7 +96,7 @@ class GraspSelector:
         T_base = grasps_in_base(T_base_wrist, T_wrist)
         cost = (np.linalg.norm(T_base[:, :3, 3] - T_base_gripper[:3, 3], axis=1)
                 + c.rotation_weight_m_per_rad * rotation_angles(T_base_gripper[:3, :3], T_base[:, :3, :3]))
-        standoff_pos = T_base[:, :3, 3] - c.standoff_m * T_base[:, :3, 2]
+        standoff_pos = T_base[:, :3, 3] - self.standoff_m * T_base[:, :3, 2]
         in_ws = self._in_workspace(T_base[:, :3, 3]) & self._in_workspace(standoff_pos)
         if not np.any(in_ws):
             return SelectionResult(None, f"all {n} grasps (or their standoffs) lie outside the workspace box")
@@ -100,7 +105,7 @@ class GraspSelector:
             if not in_ws[i]:
                 return False
             return self.reachable is None or (
-                bool(self.reachable(T_base[i])) and bool(self.reachable(translate_along_z(T_base[i], -c.standoff_m))))
+                bool(self.reachable(T_base[i])) and bool(self.reachable(translate_along_z(T_base[i], -self.standoff_m))))
 
         best = next((int(i) for i in np.argsort(cost, kind="stable") if valid(int(i))), None)
         if best is None:
@@ -113,7 +118,7 @@ class GraspSelector:
         i = chosen % n
         choice = GraspChoice(
             index=i, flipped=chosen >= n, T_wrist_grasp=T_wrist[chosen].copy(), T_base_grasp=T_base[chosen].copy(),
-            T_base_standoff=translate_along_z(T_base[chosen], -c.standoff_m), width_m=float(grasps.widths_m[i]),
+            T_base_standoff=translate_along_z(T_base[chosen], -self.standoff_m), width_m=float(grasps.widths_m[i]),
             score=float(grasps.scores[i]), cost_m=float(cost[chosen]),
         )
         return SelectionResult(choice)

@@ -36,7 +36,7 @@ def test_picks_the_nearest_and_builds_the_standoff() -> None:
     c = res.choice
     assert np.allclose(c.T_base_grasp, T_BASE_WRIST @ gs.T_wrist_grasp[2])
     back = c.T_base_grasp[:3, 3] - c.T_base_standoff[:3, 3]
-    assert np.allclose(back, CFG.standoff_m * c.T_base_grasp[:3, 2])
+    assert np.allclose(back, 0.15 * c.T_base_grasp[:3, 2])
     assert np.allclose(c.T_base_standoff[:3, :3], c.T_base_grasp[:3, :3])
     assert c.width_m == 0.05 and c.cost_m == pytest.approx(0.01)
 

@@ -1,0 +1,112 @@
+"""The perception chain after the cameras: observe -> reconstruct -> keep best -> grasps -> select.
+
+One ``ChainPerceiver`` runs on the perception worker thread. Grasps are planned in the wrist frame
+only when the kept reconstruction changes, and re-anchored on the latest wrist pose every frame
+(T_base_grasp = T_base_wrist T_wrist_grasp), so the selected grasp follows the hand between
+reconstructions. The result is stamped with the frame's capture time.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from handover.config import HandoverConfig
+from handover.types import GraspSet, HandoverTarget, Mat4, Observation, Reconstruction, StereoFrame, invert
+from perception.grasps import AntipodalPlanner, GraspSelector
+from perception.observer import Observer
+from perception.pipeline import Perceiver
+from perception.reconstruction import ReconstructionTracker, Reconstructor, make_reconstructor
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ChainStats:
+    frames: int = 0
+    valid_observations: int = 0
+    reconstructions_kept: int = 0
+    plans: int = 0
+    targets: int = 0
+
+
+class ChainPerceiver(Perceiver):
+    """Observer + reconstruction + keep-best tracking + antipodal grasps + nearest-grasp selection."""
+
+    def __init__(self, observer: Observer, reconstructor: Reconstructor, tracker: ReconstructionTracker,
+                 planner: AntipodalPlanner, selector: GraspSelector) -> None:
+        self.observer = observer
+        self.reconstructor = reconstructor
+        self.tracker = tracker
+        self.planner = planner
+        self.selector = selector
+        self.stats = ChainStats()
+        self._planned_for: Reconstruction | None = None
+        self._grasps: GraspSet | None = None
+        self.last_observation: Observation | None = None
+
+    @classmethod
+    def from_config(cls, cfg: HandoverConfig, observer: Observer,
+                    reachable: Callable[[Mat4], bool] | None = None) -> "ChainPerceiver":
+        p = cfg.perception
+        selector = GraspSelector(p.grasps, reachable=reachable, workspace_min_m=cfg.safety.workspace.min_m,
+                                 workspace_max_m=cfg.safety.workspace.max_m, standoff_m=cfg.task.standoff_m)
+        return cls(observer, make_reconstructor(p.reconstruction), ReconstructionTracker.from_config(p.reconstruction),
+                   AntipodalPlanner(p.grasps), selector)
+
+    def reset(self) -> None:
+        self.observer.reset()
+        self.tracker.reset()
+        self.selector.reset()
+        self._planned_for = None
+        self._grasps = None
+
+    def _invalid(self, frame: StereoFrame, reason: str, obs: Observation | None = None) -> HandoverTarget:
+        return HandoverTarget(t_s=frame.t_s, frame_index=frame.index, valid=False, reason=reason,
+                              T_base_wrist=obs.T_base_wrist if obs else None,
+                              object_centroid_base=obs.object_centroid_base if obs else None)
+
+    def process(self, frame: StereoFrame, T_base_tcp: Mat4) -> HandoverTarget:
+        self.stats.frames += 1
+        obs = self.observer.observe(frame)
+        self.last_observation = obs
+        if not obs.valid:
+            why = "triangulation check failed" if obs.object_centroid_base is not None else "no hand-object pair in every view"
+            if obs.reprojection_px:
+                why += " (reprojection " + ", ".join(f"{e:.1f}" for e in obs.reprojection_px) + " px)"
+            return self._invalid(frame, why, obs)
+        self.stats.valid_observations += 1
+        if obs.T_base_wrist is None:
+            return self._invalid(frame, "no wrist pose", obs)
+        kept = self.tracker.update(self.reconstructor.reconstruct(frame, obs))
+        if kept is None:
+            return self._invalid(frame, "no reconstruction kept yet", obs)
+        if kept is not self._planned_for:
+            self.stats.reconstructions_kept += 1
+            hint_base = np.asarray(obs.object_centroid_base if obs.object_centroid_base is not None
+                                   else obs.T_base_wrist[:3, 3], dtype=np.float64).copy()
+            hint_base[2] = 0.0  # approach horizontally, from the robot towards the object
+            n = float(np.linalg.norm(hint_base))
+            hint_wrist = invert(obs.T_base_wrist)[:3, :3] @ (hint_base / n) if n > 1e-6 else None
+            self._grasps = self.planner.plan(kept.object_points_wrist, kept.hand_points_wrist,
+                                             approach_hint_wrist=hint_wrist, t_s=kept.t_s)
+            self._planned_for = kept
+            self.stats.plans += 1
+        grasps = self._grasps
+        if grasps is None or len(grasps) == 0:
+            return self._invalid(frame, f"no grasp clear of the hand ({grasps.reason if grasps else 'not planned'})", obs)
+        # The grasps live in the wrist frame of the kept reconstruction; anchor them on the latest wrist.
+        sel = self.selector.select(grasps, obs.T_base_wrist, T_base_tcp)
+        if sel.choice is None:
+            return self._invalid(frame, sel.reason, obs)
+        c = sel.choice
+        self.stats.targets += 1
+        hand_base = kept.hand_points_wrist @ obs.T_base_wrist[:3, :3].T + obs.T_base_wrist[:3, 3]
+        return HandoverTarget(
+            t_s=frame.t_s, frame_index=frame.index, valid=True, T_base_grasp=c.T_base_grasp,
+            T_base_standoff=c.T_base_standoff, width_m=c.width_m, T_base_wrist=obs.T_base_wrist,
+            object_centroid_base=obs.object_centroid_base, hand_points_base=hand_base, quality=kept.quality,
+        )

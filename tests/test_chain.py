@@ -1,0 +1,65 @@
+"""The perception chain after the observer, on a synthetic cup held by a hand box."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from handover.config import HandoverConfig
+from handover.types import Observation, StereoFrame
+from perception.chain import ChainPerceiver
+from perception.observer import Observer
+from tests.perception.synthetic import DEFAULT_T_BASE_WRIST, make_scene
+
+
+class ReplayObserver(Observer):
+    """Returns a prepared observation (the edge: what a detector would have said)."""
+
+    def __init__(self, obs: Observation) -> None:
+        self.obs = obs
+
+    def observe(self, frame: StereoFrame) -> Observation:
+        return self.obs
+
+
+def gripper_facing(p: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    T[:3, 3] = p - np.array([0.25, 0.0, 0.0])
+    return T
+
+
+def test_chain_gives_a_grasp_that_follows_the_wrist() -> None:
+    scene = make_scene()
+    obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
+    observer = ReplayObserver(obs)
+    # Keep a reconstruction only when one beats it, so the second frame re-uses the first.
+    cfg = HandoverConfig.model_validate({"perception": {"reconstruction": {"keep_quality": 100.0}}})
+    chain = ChainPerceiver.from_config(cfg, observer)
+    tcp = gripper_facing(scene.T_base_wrist[:3, 3])
+    tgt = chain.process(scene.frame, tcp)
+    assert tgt.valid, tgt.reason
+    assert tgt.t_s == scene.frame.t_s and tgt.width_m is not None and tgt.width_m <= 0.085
+    back = tgt.T_base_grasp[:3, 3] - tgt.T_base_standoff[:3, 3]
+    assert np.allclose(back, 0.15 * tgt.T_base_grasp[:3, 2])
+    assert tgt.hand_points_base is not None and len(tgt.hand_points_base) > 0
+    # The hand moves 5 cm: the same grasp, re-anchored on the new wrist pose, moves with it.
+    moved = DEFAULT_T_BASE_WRIST.copy()
+    moved[:3, 3] += [0.0, 0.05, 0.0]
+    observer.obs = dataclasses.replace(obs, T_base_wrist=moved,
+                                       views=tuple(dataclasses.replace(v, T_base_wrist=moved) for v in obs.views))
+    plans = chain.stats.plans
+    tgt2 = chain.process(scene.frame, tcp)
+    assert tgt2.valid
+    assert chain.stats.plans == plans  # the kept reconstruction did not change: no re-plan
+    assert np.allclose(tgt2.T_base_grasp[:3, 3] - tgt.T_base_grasp[:3, 3], [0.0, 0.05, 0.0], atol=1e-9)
+
+
+def test_invalid_observation_gives_an_invalid_target_with_a_reason() -> None:
+    scene = make_scene()
+    bad = dataclasses.replace(scene.obs, valid=False, object_centroid_base=np.zeros(3), reprojection_px=(9.0, 1.0))
+    chain = ChainPerceiver.from_config(HandoverConfig(), ReplayObserver(bad))
+    tgt = chain.process(scene.frame, np.eye(4))
+    assert not tgt.valid and "triangulation" in tgt.reason and "9.0" in tgt.reason
+    assert tgt.T_base_grasp is None
