@@ -67,7 +67,7 @@ class TaskConfig(Section):
     delivery_pose: PoseVec = Field(default=[0.10, -0.50, 0.20, 0.0, 3.1416, 0.0], min_length=6, max_length=6)
     keep_grasp_orientation: bool = True
     # Where the arm waits and returns to (TCP pose, UR pose vector, base frame).
-    home_pose: PoseVec = Field(default=[0.30, 0.0, 0.45, 1.2092, 1.2092, 1.2092], min_length=6, max_length=6)
+    home_pose: PoseVec = Field(default=[0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092], min_length=6, max_length=6)
     # After grasping, the retract goes back to the standoff distance (the paper) and up by this.
     retract_lift_m: float = Field(default=0.05, ge=0, le=0.5)
     # The state machine's decision rate.

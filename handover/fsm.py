@@ -304,7 +304,7 @@ class HandoverTask:
         now = self.clock()
         arm = self.arm.state()
         for ev in self.arm.drain_events():
-            self.records.event("safety", kind=ev.kind, detail=ev.detail, **ev.data)
+            self.records.event("safety", safety=ev.kind, detail=ev.detail, data=ev.data, event_t_s=ev.t_s)
         if arm.safety is SafetyStatus.FAULT:
             raise HardwareError(arm.fault or "the robot connection was lost")
         if arm.safety is not SafetyStatus.NORMAL and self.state not in ("stopped", "done"):
@@ -426,6 +426,27 @@ class HandoverTask:
         await self.go_home(reason=self._abort_reason)
 
     # ----------------------------------------------------------------------------- the trial
+    async def _go_home_first(self, period_s: float) -> None:
+        """In ``idle``: bring the arm to the home pose before the trial starts (a no-op when there).
+
+        Raises ``HardwareError`` when it cannot get there, or when the arm reports a stop.
+        """
+        self._command_move(self.home_T)
+        t0 = self.clock()
+        while True:
+            arm = self.arm.state()
+            if arm.safety is not SafetyStatus.NORMAL:
+                raise HardwareError(arm.fault or f"the robot reports {arm.safety.value} before the trial; "
+                                    "clear it on the teach pendant")
+            if arm.settled and self._move_T is not None and self._near(
+                    arm.T_base_tcp, self._move_T, self.cfg.reach_pos_tol_m, self.cfg.reach_rot_tol_rad):
+                break
+            if self.clock() - t0 > self.cfg.move_timeout_s:
+                raise HardwareError(f"the arm did not reach the home pose within {self.cfg.move_timeout_s:.0f} s; "
+                                    "check the robot and task.home_pose")
+            await asyncio.sleep(period_s)
+        self._reset()  # the trial's clocks start now, at home
+
     async def run_trial(self) -> TrialOutcome:
         """Run one trial to ``done`` or ``stopped``. Blocks (awaits) for the whole trial.
 
@@ -436,6 +457,7 @@ class HandoverTask:
             raise RuntimeError("a HandoverTask runs one trial; make a new one for the next")
         self._reset()
         period_s = 1.0 / self.cfg.tick_hz
+        await self._go_home_first(period_s)
         await self.begin(reason="trial started")
         try:
             while self.state not in ("done", "stopped"):
