@@ -14,8 +14,6 @@ perception:
 robot:
   type: sim               # the kinematic UR5 from its DH parameters
   model: ur5
-  # The simulated arm starts at task.home_pose, elbow up (rad).
-  sim_start_joints_rad: [2.543, -2.1407, 2.0189, 0.1218, 0.9722, 0.0]
 gripper:
   type: sim
 scripted:

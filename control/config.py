@@ -27,11 +27,26 @@ class RobotConfig(Section):
     tcp_offset_m: float = Field(default=0.174, ge=0.0, le=0.5)
     servo_lookahead_s: float = Field(default=0.1, ge=0.03, le=0.2)
     servo_gain: float = Field(default=300.0, ge=100.0, le=2000.0)
+    # Budget for all connection attempts together (ur-rtde's constructor, retries and back-off).
     connect_timeout_s: float = Field(default=2.0, gt=0, le=30)
     connect_retries: int = Field(default=3, ge=0, le=20)
-    # Joint configuration the simulated arm starts in (rad); the real arm starts where it is.
+    # First back-off between attempts, doubled each time: right after a stop the controller often
+    # refuses the first reconnect for a fraction of a second.
+    connect_backoff_s: float = Field(default=0.25, ge=0, le=5)
+    # ur-rtde's robot-side watchdog: the script stops the arm when our kicks come slower than this.
+    # 10 Hz tolerates a 100 ms stall (GC, page fault) yet stops well within one hand-zone length.
+    watchdog_min_hz: float = Field(default=10.0, gt=0, le=500)
+    # Deceleration of servoStop (m/s^2): the datasheet's default tool deceleration.
+    servo_stop_decel_mps2: float = Field(default=10.0, gt=0, le=40)
+    # Consecutive servo commands the controller may reject (False) before the link counts as lost:
+    # a few cycles ride out a hiccup, 25 at 500 Hz is 50 ms.
+    servo_reject_limit: int = Field(default=25, ge=1, le=1000)
+    # Joint speed of the simulated arm: the UR5/UR5e datasheet's 180 deg/s on every joint.
+    sim_max_joint_speed_rps: float = Field(default=3.14159, gt=0, le=6.3)
+    # Joint configuration the simulated arm starts in (rad): the elbow-up IK solution of the
+    # default task.home_pose. The real arm starts where it is and homes before each trial.
     sim_start_joints_rad: list[float] = Field(
-        default=[0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0], min_length=6, max_length=6
+        default=[2.543, -2.1407, 2.0189, 0.1218, 0.9722, 0.0], min_length=6, max_length=6
     )
 
 
@@ -71,8 +86,21 @@ class SafetyConfig(Section):
     hand_stop_m: float = Field(default=0.03, ge=0, le=0.5)
     # A tracking setpoint older than this makes the arm decelerate to a stop (watchdog).
     setpoint_max_age_s: float = Field(default=0.3, gt=0, le=5)
-    # Hand points older than this are ignored for the hand zone; the zone then uses the last known.
+    # Hand points older than this are reported stale (a safety event); the zone keeps using the
+    # last known points, because a perception stall must never make the arm faster near a hand.
     hand_points_max_age_s: float = Field(default=1.0, gt=0, le=10)
+    # With near_hand_ok (the grasp pose itself) the cap inside hand_stop_m stays at this creep
+    # speed instead of zero: contact with the fingers at 2 cm/s is harmless and is the point.
+    near_hand_speed_mps: float = Field(default=0.02, ge=0, le=0.2)
+    # Outside the hand zone the cap is the speed that can brake to hand_slow_speed_mps at the
+    # zone's edge at this deceleration: two thirds of max_accel_mps2, the rest is margin for the
+    # jerk ramp and one cycle of reaction, so the arm enters the zone already slow.
+    hand_brake_decel_mps2: float = Field(default=1.0, gt=0, le=10)
+    # Measured TCP more than this from the command for longer than tracking_error_time_s: the arm
+    # is not following (servo commands report success as soon as they are sent), so hold. The
+    # margin covers the servo lookahead lag (0.6 m/s x 0.2 s = 0.12 m).
+    tracking_error_m: float = Field(default=0.15, gt=0, le=1.0)
+    tracking_error_time_s: float = Field(default=0.5, gt=0, le=5)
 
     @model_validator(mode="after")
     def _zones(self) -> "SafetyConfig":
@@ -85,6 +113,26 @@ class ControlConfig(Section):
     limits: MotionLimits = MotionLimits()
     # Overruns: a cycle longer than this multiple of the period is counted as an overrun.
     overrun_factor: float = Field(default=1.5, gt=1.0, le=10)
+    # "Settled": trajectory finished and the measured TCP slower than these (noise of a still arm).
+    settle_speed_mps: float = Field(default=0.005, gt=0, le=0.1)
+    settle_angular_speed_rps: float = Field(default=0.02, gt=0, le=0.5)
+    # The simulator's periodic sleep wakes this long before the deadline and spins the rest: the
+    # kernel's wake-up is late by up to a few hundred us, spinning is not (0.5 ms measured enough
+    # with SCHED_FIFO on a 2-core machine; more only burns CPU).
+    spin_s: float = Field(default=0.0005, ge=0, le=0.01)
+    # SCHED_FIFO priority for the control thread (0 = leave the scheduler alone). Needs root or
+    # CAP_SYS_NICE (rtprio in limits.conf); without it a warning is logged and the thread runs at
+    # normal priority, where a busy perception worker makes the 500 Hz period jitter by ~4 ms p99.
+    realtime_priority: int = Field(default=50, ge=0, le=99)
+    # Python's GIL switch interval (s) set when the arm starts; None leaves it. The default 5 ms
+    # lets a busy perception thread delay the control thread by a whole 500 Hz period and more.
+    gil_switch_interval_s: float | None = Field(default=0.0005, gt=0, le=0.01)
+    # Cycle statistics keep the last this many cycles (10 min at 500 Hz).
+    stats_window: int = Field(default=300_000, ge=100, le=10_000_000)
+    # A repeated safety intervention of one kind is reported at most once per this interval.
+    event_repeat_s: float = Field(default=1.0, gt=0, le=60)
+    # close() lets the arm decelerate within the limits for at most this long before servoStop.
+    stop_timeout_s: float = Field(default=2.0, gt=0, le=10)
 
 
 class GripperConfig(Section):
@@ -97,6 +145,19 @@ class GripperConfig(Section):
     closed_pos: int = Field(default=230, ge=0, le=255)
     speed: int = Field(default=255, ge=0, le=255)
     force: int = Field(default=100, ge=0, le=255)
+    # A move (open or grasp) must end within this time; the 2F-85 strokes in under 1 s at full speed.
     timeout_s: float = Field(default=3.0, gt=0, le=30)
+    # Activation (reset, then ACT 1 until STA 3) takes a few seconds on the real gripper.
+    activate_timeout_s: float = Field(default=8.0, gt=0, le=60)
+    # TCP connect and per-reply time-out of the URCap socket.
+    connect_timeout_s: float = Field(default=2.0, gt=0, le=30)
+    # Status polling interval while waiting for a move; the URCap updates at about 100 Hz.
+    poll_interval_s: float = Field(default=0.01, gt=0, le=1)
     # Simulated finger travel time from open to closed.
     sim_stroke_time_s: float = Field(default=0.6, gt=0, le=10)
+
+    @model_validator(mode="after")
+    def _positions(self) -> "GripperConfig":
+        if self.closed_pos <= self.open_pos:
+            raise ValueError(f"closed_pos {self.closed_pos} must be above open_pos {self.open_pos}")
+        return self

@@ -1,0 +1,1 @@
+"""Robot backends the control thread drives: the kinematic simulator and UR via ur-rtde."""

@@ -1,0 +1,184 @@
+"""Robotiq 2F-85 through the Robotiq Grippers URCap's socket (TCP port 63352 on the robot).
+
+Protocol (one line each way): ``SET VAR v [VAR v ...]\\n`` is answered ``ack``; ``GET VAR\\n`` is
+answered ``VAR value``. Registers: ACT (activate), GTO (go to), ATR (automatic release), POS, SPE,
+FOR (0-255, POS 0 = open), STA (0 reset, 1 activating, 3 active), PRE (echo of the requested
+position), OBJ (0 moving, 1 stopped on an object while opening, 2 while closing, 3 at the target
+with no object), FLT (fault code).
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable
+
+from control.config import GripperConfig
+from control.errors import HardwareError
+from control.gripper.stroke import width_from_pos
+from control.interface import Gripper, GripResult
+
+logger = logging.getLogger(__name__)
+
+STA_RESET = 0
+STA_ACTIVE = 3
+OBJ_MOVING = 0
+OBJ_ON_OBJECT = (1, 2)
+
+# FLT codes of the 2F-85 manual (major faults 0x05-0x0F) -> what to do about them.
+FAULTS: dict[int, str] = {
+    5: "an action was delayed: the gripper must finish activating first",
+    7: "the gripper was asked to move before it was activated",
+    8: "the gripper is over its maximum operating temperature: let it cool down",
+    9: "the gripper lost communication for over 1 s: check its cable",
+    10: "the gripper's supply voltage is too low: check the tool power",
+    11: "an automatic release is in progress",
+    12: "internal fault: power-cycle the gripper, and contact Robotiq if it returns",
+    13: "activation fault: make sure nothing blocks the fingers, then reactivate",
+    14: "overcurrent: make sure nothing jams the fingers, then reactivate",
+    15: "automatic release completed: reactivate the gripper",
+}
+
+
+class RobotiqURCapGripper(Gripper):
+    """One socket to the URCap; every call takes a lock, so any thread may call it."""
+
+    def __init__(
+        self,
+        cfg: GripperConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self.cfg = cfg
+        self.name = f"RobotiqURCapGripper({cfg.host}:{cfg.port})"
+        self._clock = clock
+        self._sleep = sleep
+        self._sock: socket.socket | None = None
+        self._buf = b""
+        self._lock = threading.RLock()
+
+    # -- protocol -----------------------------------------------------------------------------
+    def _connect(self) -> socket.socket:
+        if self._sock is None:
+            try:
+                self._sock = socket.create_connection((self.cfg.host, self.cfg.port), timeout=self.cfg.connect_timeout_s)
+            except OSError as exc:
+                raise HardwareError(
+                    f"Cannot reach the Robotiq gripper at {self.cfg.host}:{self.cfg.port} ({exc}): check that the Robotiq "
+                    "Grippers URCap is installed and the gripper is connected, and that gripper.host/port are right."
+                ) from exc
+            self._buf = b""
+        return self._sock
+
+    def _command(self, line: str) -> str:
+        """Send one line, return the reply line. Raises ``HardwareError`` on time-out or a closed link."""
+        with self._lock:
+            sock = self._connect()
+            try:
+                sock.settimeout(self.cfg.connect_timeout_s)
+                sock.sendall(line.encode() + b"\n")
+                while b"\n" not in self._buf:
+                    chunk = sock.recv(256)
+                    if not chunk:
+                        raise ConnectionError("connection closed by the URCap")
+                    self._buf += chunk
+            except OSError as exc:  # socket.timeout and ConnectionError are OSErrors
+                self._drop()
+                raise HardwareError(
+                    f"The Robotiq URCap at {self.cfg.host}:{self.cfg.port} did not answer {line.split()[0:2]} ({exc}): "
+                    "check that the gripper is connected and the URCap is running, then retry."
+                ) from exc
+            reply, self._buf = self._buf.split(b"\n", 1)
+            return reply.decode(errors="replace").strip()
+
+    def _set(self, **registers: int) -> None:
+        line = "SET " + " ".join(f"{k} {int(v)}" for k, v in registers.items())
+        reply = self._command(line)
+        if reply != "ack":
+            raise HardwareError(f"The Robotiq URCap refused {line!r} (reply {reply!r}): reactivate the gripper and retry.")
+
+    def _get(self, register: str) -> int:
+        reply = self._command(f"GET {register}")
+        parts = reply.split()
+        if len(parts) != 2 or parts[0] != register or not parts[1].lstrip("-").isdigit():
+            raise HardwareError(f"The Robotiq URCap answered {reply!r} to GET {register}: check gripper.port points at the URCap socket.")
+        return int(parts[1])
+
+    def _check_fault(self) -> None:
+        code = self._get("FLT")
+        if code:
+            what = FAULTS.get(code, "an unknown fault")
+            raise HardwareError(f"The Robotiq gripper reports fault {code}: {what}.")
+
+    def _wait(self, register: str, done: Callable[[int], bool], timeout_s: float, what: str) -> int:
+        deadline = self._clock() + timeout_s
+        while True:
+            value = self._get(register)
+            if done(value):
+                return value
+            if self._clock() >= deadline:
+                self._check_fault()
+                raise HardwareError(
+                    f"The Robotiq gripper did not {what} within {timeout_s:g} s ({register} = {value}): check that nothing "
+                    "blocks the fingers and the gripper is powered, then retry."
+                )
+            self._sleep(self.cfg.poll_interval_s)
+
+    # -- Gripper API ----------------------------------------------------------------------------
+    def activate(self) -> None:
+        """Activate unless already active (a reset would drop a held object).
+
+        Blocks up to ``gripper.activate_timeout_s``; raises ``HardwareError`` on a fault or time-out.
+        """
+        with self._lock:
+            if self._get("STA") == STA_ACTIVE and self._get("FLT") == 0:
+                logger.info("%s already active", self.name)
+                return
+            self._set(ACT=0, ATR=0)
+            self._wait("STA", lambda v: v == STA_RESET, self.cfg.activate_timeout_s, "reset")
+            self._set(ACT=1)
+            self._wait("STA", lambda v: v == STA_ACTIVE, self.cfg.activate_timeout_s, "finish activating")
+            self._check_fault()
+            logger.info("%s activated", self.name)
+
+    def _move(self, pos: int) -> GripResult:
+        with self._lock:
+            self._set(POS=pos, SPE=self.cfg.speed, FOR=self.cfg.force, GTO=1)
+            deadline = self._clock() + self.cfg.timeout_s
+            self._wait("PRE", lambda v: v == pos, self.cfg.timeout_s, f"accept the target position {pos}")
+            left = max(0.0, deadline - self._clock())
+            obj = self._wait("OBJ", lambda v: v != OBJ_MOVING, left, "finish its move")
+            self._check_fault()
+            width = width_from_pos(self._get("POS"), self.cfg)
+        return GripResult(object_detected=obj in OBJ_ON_OBJECT, width_m=width)
+
+    def open(self) -> GripResult:
+        """Open to the calibrated open position. Blocks up to ``gripper.timeout_s``."""
+        return self._move(self.cfg.open_pos)
+
+    def grasp(self) -> GripResult:
+        """Close to the calibrated closed position or until an object stops the fingers."""
+        return self._move(self.cfg.closed_pos)
+
+    def width_m(self) -> float:
+        return width_from_pos(self._get("POS"), self.cfg)
+
+    def status(self) -> dict[str, int]:
+        """STA, FLT, POS and OBJ, read only (for ``handover doctor``)."""
+        with self._lock:
+            return {r: self._get(r) for r in ("STA", "FLT", "POS", "OBJ")}
+
+    def _drop(self) -> None:
+        if self._sock is not None:
+            try:
+                self._sock.close()
+            except OSError:
+                pass
+        self._sock = None
+
+    def close(self) -> None:
+        with self._lock:
+            self._drop()

@@ -1,0 +1,175 @@
+"""The URCap gripper against the loopback fake, and the simulated gripper on a fake clock."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+
+from control.config import GripperConfig
+from control.errors import HardwareError
+from control.factory import make_gripper
+from control.gripper.sim import SimGripper
+from control.gripper.stroke import pos_from_width, width_from_pos
+from control.gripper.urcap import RobotiqURCapGripper
+from tests.control.fake_urcap import FakeGripperBehaviour, FakeURCap
+
+
+def _cfg(port: int, **kw: object) -> GripperConfig:
+    base = dict(type="robotiq_urcap", host="127.0.0.1", port=port, timeout_s=1.0, activate_timeout_s=0.5, connect_timeout_s=0.5, poll_interval_s=0.005)
+    base.update(kw)
+    return GripperConfig(**base)  # type: ignore[arg-type]
+
+
+def test_width_mapping_round_trip() -> None:
+    cfg = GripperConfig(open_pos=3, closed_pos=228)
+    assert width_from_pos(3, cfg) == pytest.approx(0.085)
+    assert width_from_pos(228, cfg) == pytest.approx(0.0)
+    assert width_from_pos(255, cfg) == 0.0  # past closed clips to zero
+    for w in (0.0, 0.01, 0.04, 0.085):
+        assert width_from_pos(pos_from_width(w, cfg), cfg) == pytest.approx(w, abs=cfg.stroke_m / 225)
+
+
+def test_activation_resets_then_activates() -> None:
+    with FakeURCap() as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port))
+        g.activate()
+        assert srv.reg["STA"] == 3
+        sets = [line for line in srv.lines if line.startswith("SET")]
+        assert sets[:2] == ["SET ACT 0 ATR 0", "SET ACT 1"]
+        g.close()
+        g.close()
+
+
+def test_activation_skipped_when_already_active() -> None:
+    with FakeURCap(FakeGripperBehaviour(start_active=True)) as srv:
+        g = make_gripper(_cfg(srv.port))
+        g.activate()
+        assert not any(line.startswith("SET") for line in srv.lines)  # a reset would drop a held object
+        g.close()
+
+
+def test_grasp_detects_object_and_open_reports_none() -> None:
+    with FakeURCap(FakeGripperBehaviour(object_pos=120)) as srv:
+        cfg = _cfg(srv.port)
+        g = RobotiqURCapGripper(cfg)
+        g.activate()
+        res = g.grasp()
+        assert res.object_detected
+        assert res.width_m == pytest.approx(width_from_pos(120, cfg))
+        assert "SET POS 230 SPE 255 FOR 100 GTO 1" in srv.lines
+        res = g.open()
+        assert not res.object_detected
+        assert res.width_m == pytest.approx(cfg.stroke_m)
+        assert g.width_m() == pytest.approx(cfg.stroke_m)
+        g.close()
+
+
+def test_grasp_without_object_closes_fully() -> None:
+    with FakeURCap() as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port))
+        g.activate()
+        res = g.grasp()
+        assert not res.object_detected
+        assert res.width_m == pytest.approx(0.0)
+        g.close()
+
+
+def test_slow_echo_and_slow_fingers_are_waited_for() -> None:
+    with FakeURCap(FakeGripperBehaviour(echo_delay_s=0.1, stroke_s=0.3)) as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port))
+        g.activate()
+        t0 = time.monotonic()
+        res = g.grasp()
+        assert time.monotonic() - t0 >= 0.25
+        assert res.width_m == pytest.approx(0.0)
+        g.close()
+
+
+def test_fault_is_a_clear_error() -> None:
+    with FakeURCap(FakeGripperBehaviour(fault_on_move=14)) as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port))
+        g.activate()
+        with pytest.raises(HardwareError, match="fault 14: overcurrent"):
+            g.grasp()
+        g.close()
+
+
+def test_move_time_out() -> None:
+    with FakeURCap(FakeGripperBehaviour(stuck=True)) as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port, timeout_s=0.2))
+        g.activate()
+        t0 = time.monotonic()
+        with pytest.raises(HardwareError, match="did not finish its move within"):
+            g.grasp()
+        assert time.monotonic() - t0 < 1.0
+        g.close()
+
+
+def test_activation_time_out() -> None:
+    with FakeURCap(FakeGripperBehaviour(never_activates=True)) as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port, activate_timeout_s=0.2))
+        with pytest.raises(HardwareError, match="did not finish activating"):
+            g.activate()
+        g.close()
+
+
+def closed_port() -> int:
+    """A loopback port nothing listens on (bound, then released)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_unreachable_urcap_is_a_clear_error() -> None:
+    g = RobotiqURCapGripper(_cfg(closed_port()))
+    with pytest.raises(HardwareError, match="Cannot reach the Robotiq gripper"):
+        g.activate()
+
+
+class FakeTime:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def clock(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += dt
+
+
+def test_sim_gripper_stroke_time_and_object_probe() -> None:
+    ft = FakeTime()
+    width: list[float | None] = [0.03]
+    cfg = GripperConfig(sim_stroke_time_s=0.6)
+    g = SimGripper(cfg, object_probe=lambda: width[0], clock=ft.clock, sleep=ft.sleep)
+    with pytest.raises(HardwareError, match="activate"):
+        g.grasp()
+    g.activate()
+    t0 = ft.t
+    res = g.grasp()
+    assert res.object_detected and res.width_m == pytest.approx(0.03)
+    assert ft.t - t0 == pytest.approx((0.085 - 0.03) / 0.085 * 0.6)
+    assert g.width_m() == pytest.approx(0.03)
+    g.open()
+    width[0] = None
+    res = g.grasp()
+    assert not res.object_detected and res.width_m == 0.0
+    assert ft.t - t0 > 1.0
+
+
+def test_sim_gripper_width_during_a_move() -> None:
+    ft = FakeTime()
+    cfg = GripperConfig(sim_stroke_time_s=1.0)
+    seen: list[float] = []
+
+    def sleep(dt: float) -> None:
+        ft.t += dt / 2
+        seen.append(g.width_m())
+        ft.t += dt / 2
+
+    g = SimGripper(cfg, clock=ft.clock, sleep=sleep)
+    g.activate()
+    g.grasp()
+    assert seen == [pytest.approx(0.0425)]

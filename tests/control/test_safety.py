@@ -1,0 +1,110 @@
+"""The safety envelope's pure functions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control.safety import (
+    EventLog,
+    axis_limits,
+    clamp_to_box,
+    combine_speed_factors,
+    hand_speed_cap_mps,
+    nearest_distance_m,
+    stopping_distance_m,
+    tracking_axis_limits,
+)
+
+ZONE = dict(max_speed_mps=0.6, slow_zone_m=0.2, slow_speed_mps=0.15, stop_m=0.03)
+
+
+def test_clamp_to_box() -> None:
+    p, clamped = clamp_to_box(np.array([0.9, 0.0, -0.1]), [-0.5, -0.5, 0.0], [0.5, 0.5, 1.0])
+    assert p.tolist() == [0.5, 0.0, 0.0]
+    assert clamped.tolist() == [True, False, True]
+    p, clamped = clamp_to_box(np.array([0.1, 0.2, 0.3]), [-0.5, -0.5, 0.0], [0.5, 0.5, 1.0])
+    assert p.tolist() == [0.1, 0.2, 0.3] and not clamped.any()
+
+
+def test_hand_speed_cap_zones() -> None:
+    assert hand_speed_cap_mps(1.0, **ZONE) == 0.6
+    assert hand_speed_cap_mps(0.2, **ZONE) == 0.6
+    assert hand_speed_cap_mps(0.199, **ZONE) == pytest.approx(0.15, abs=1e-3)
+    assert hand_speed_cap_mps(0.115, **ZONE) == pytest.approx(0.075)
+    assert hand_speed_cap_mps(0.03, **ZONE) == 0.0
+    assert hand_speed_cap_mps(0.0, **ZONE) == 0.0
+    assert hand_speed_cap_mps(-0.1, **ZONE) == 0.0
+    # The grasp pose itself may creep in, but never faster than the zone allows.
+    assert hand_speed_cap_mps(0.01, **ZONE, near_hand_ok=True, near_hand_speed_mps=0.02) == 0.02
+    assert hand_speed_cap_mps(0.1, **ZONE, near_hand_ok=True, near_hand_speed_mps=0.02) == pytest.approx(0.15 * 0.07 / 0.17)
+    assert hand_speed_cap_mps(0.01, **ZONE, near_hand_ok=True, near_hand_speed_mps=0.5) == 0.15
+
+
+def test_hand_cap_is_monotonic_in_distance() -> None:
+    d = np.linspace(-0.1, 0.5, 601)
+    caps = [hand_speed_cap_mps(float(x), **ZONE) for x in d]
+    assert all(b >= a for a, b in zip(caps, caps[1:]))
+
+
+def test_speed_factors_only_slow() -> None:
+    assert combine_speed_factors() == 1.0
+    assert combine_speed_factors(2.0) == 1.0
+    assert combine_speed_factors(0.5, 3.0) == 0.5
+    assert combine_speed_factors(0.5, 0.5) == 0.25
+    assert combine_speed_factors(-1.0, 1.0) == 0.0
+    assert combine_speed_factors(math.nan) == 0.0
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        fs = rng.uniform(-1, 3, 4)
+        out = combine_speed_factors(*fs)
+        assert 0.0 <= out <= min(1.0, *[max(0.0, f) for f in fs]) + 1e-12
+
+
+def test_nearest_distance() -> None:
+    assert nearest_distance_m(np.zeros(3), None) == math.inf
+    assert nearest_distance_m(np.zeros(3), np.zeros((0, 3))) == math.inf
+    assert nearest_distance_m(np.zeros(3), np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 2.0]])) == pytest.approx(2.0)
+
+
+def test_stopping_distance() -> None:
+    assert stopping_distance_m(0.0, 1.5, 15.0) == 0.0
+    assert stopping_distance_m(0.6, 1.5, 15.0) == pytest.approx(0.12 + 0.03)
+
+
+def test_axis_limits_keep_a_straight_line_at_the_cap() -> None:
+    lim = np.array(axis_limits(np.array([1.0, 1.0, 0.0]), 0.6))
+    assert np.linalg.norm(lim[:2]) == pytest.approx(0.6)
+    lim = np.array(axis_limits(np.array([0.0, 0.0, -2.0]), 0.6))
+    assert lim[2] == pytest.approx(0.6) and lim[0] == pytest.approx(0.06)
+    assert axis_limits(np.zeros(3), 0.6) == pytest.approx([0.6 / math.sqrt(3)] * 3)
+
+
+def test_tracking_axis_limits_bound_the_norm() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        v = rng.normal(size=3)
+        v *= rng.uniform(0, 0.57) / np.linalg.norm(v)
+        lim = np.array(tracking_axis_limits(v, 0.6))
+        assert np.all(lim > np.abs(v))
+        assert np.linalg.norm(lim) == pytest.approx(0.6)
+    with pytest.raises(ValueError):
+        tracking_axis_limits(np.array([0.7, 0, 0]), 0.6)
+
+
+def test_event_log_rate_limits_repeats() -> None:
+    t = [0.0]
+    log = EventLog(1.0, clock=lambda: t[0])
+    assert log.add("clamp", "a")
+    for i in range(10):
+        t[0] = 0.05 * i
+        log.add("clamp", "again")
+    t[0] = 1.2
+    assert log.add("clamp", "later")
+    assert log.add("stop", "state change", always=True)
+    events = log.drain()
+    assert [e.kind for e in events] == ["clamp", "clamp", "stop"]
+    assert events[1].data["repeats"] == 10.0
+    assert log.drain() == []

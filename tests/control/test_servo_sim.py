@@ -1,0 +1,289 @@
+"""The control thread on the kinematic simulator: tracking, the safety envelope, stops, close."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from control.interface import SafetyStatus
+from control.safety import stopping_distance_m
+from control.servo import ServoArm
+from tests.control.conftest import BOX, offset, wait_until
+
+ArmFactory = Callable[..., ServoArm]
+IN_BOX_TOL_M = 1e-9
+
+
+def _in_box(p: np.ndarray) -> bool:
+    return bool(np.all(p >= np.asarray(BOX.min_m) - IN_BOX_TOL_M) and np.all(p <= np.asarray(BOX.max_m) + IN_BOX_TOL_M))
+
+
+def test_start_publishes_state_and_settles_on_a_point_target(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    s0 = arm.state()
+    assert s0.safety is SafetyStatus.NORMAL and s0.joints_rad is not None
+    goal = offset(s0.T_base_tcp, [0.10, -0.10, 0.05])
+    sent = arm.set_target(goal, stamp_s=time.monotonic())
+    assert np.allclose(sent, goal)
+    assert wait_until(lambda: not arm.state().settled, 0.5)
+    assert wait_until(lambda: arm.state().settled, 3.0)
+    st = arm.state()
+    assert np.linalg.norm(st.T_base_tcp[:3, 3] - goal[:3, 3]) < 1e-3
+    assert np.allclose(st.T_base_tcp[:3, :3], goal[:3, :3], atol=1e-3)
+    stats = arm.stats()
+    assert stats["rate_hz"] == 125.0 and stats["cycles"] > 50
+    for key in ("period_p50_ms", "period_p99_ms", "period_max_ms", "overruns", "ruckig_p99_us"):
+        assert key in stats
+
+
+def test_rotation_target_is_reached(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T = arm.state().T_base_tcp.copy()
+    c, s = np.cos(0.6), np.sin(0.6)
+    T[:3, :3] = T[:3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    arm.set_target(T, stamp_s=time.monotonic())
+    assert wait_until(lambda: arm.state().settled and np.allclose(arm.state().T_base_tcp, T, atol=1e-3), 3.0)
+
+
+def test_tracks_a_target_moving_at_0_3_mps_and_stays_in_the_box(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T0 = arm.state().T_base_tcp.copy()
+    v = np.array([0.0, 0.3, 0.0])
+    t0 = time.monotonic()
+    lags, states = [], []
+    # Runs past the box's y limit (0.5 m) so the last part checks the wall as well.
+    while (now := time.monotonic()) - t0 < 1.8:
+        target = offset(T0, list(v * (now - t0)))
+        sent = arm.set_target(target, stamp_s=now, v_base_mps=v, tracking=True)
+        st = arm.state()
+        states.append(st)
+        if 0.6 < now - t0 < 1.2:  # past the start-up transient, before the wall
+            lags.append(np.linalg.norm(st.T_base_tcp[:3, 3] - target[:3, 3]))
+        assert _in_box(sent[:3, 3])
+        time.sleep(1 / 30)
+    assert max(lags) < 0.01  # 1 cm: about one 125 Hz cycle at 0.3 m/s plus extrapolation error
+    assert all(_in_box(s.T_base_cmd[:3, 3]) and _in_box(s.T_base_tcp[:3, 3]) for s in states)
+    assert max(s.tcp_speed_mps for s in states) < 0.6 * 1.02
+    assert states[-1].T_base_tcp[1, 3] == pytest.approx(BOX.max_m[1], abs=0.01)
+    kinds = {e.kind for e in arm.drain_events()}
+    assert "workspace_clamp" in kinds
+
+
+def test_setpoint_outside_the_box_is_clamped_and_reported_once(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
+    T[:3, 3] = [0.9, 0.0, -0.2]
+    sent = arm.set_target(T, stamp_s=time.monotonic())
+    assert sent[:3, 3] == pytest.approx([BOX.max_m[0], 0.0, BOX.min_m[2]])
+    for _ in range(20):
+        arm.set_target(T, stamp_s=time.monotonic())
+    events = [e for e in arm.drain_events() if e.kind == "workspace_clamp"]
+    assert len(events) == 1
+    assert events[0].data["x"] == pytest.approx(0.9)
+    assert wait_until(lambda: arm.state().settled and np.allclose(arm.state().T_base_tcp[:3, 3], sent[:3, 3], atol=1e-3), 4.0)
+
+
+def test_stale_tracking_setpoint_stops_within_the_stopping_distance(arm_factory: ArmFactory) -> None:
+    arm = arm_factory(safety={"setpoint_max_age_s": 0.2})
+    T0 = arm.state().T_base_tcp.copy()
+    v = np.array([0.0, 0.3, 0.0])
+    t0 = time.monotonic()
+    while (now := time.monotonic()) - t0 < 0.8:
+        last = arm.set_target(offset(T0, list(v * (now - t0))), stamp_s=now, v_base_mps=v, tracking=True)
+        last_stamp = now
+        time.sleep(1 / 30)
+    # No fresh setpoint from here on: the watchdog must bring the arm to rest.
+    assert wait_until(lambda: arm.state().settled, 0.2 + 1.0)
+    stopped_at = arm.state().T_base_tcp[:3, 3]
+    # Where the setpoint had moved on to when it went stale, plus the braking distance.
+    stale_point = last[:3, 3] + v * 0.2
+    lim = stopping_distance_m(0.3, 1.5, 15.0) + 0.3 * 2 / 125  # two cycles of reaction
+    assert np.linalg.norm(stopped_at - stale_point) <= lim
+    assert time.monotonic() - last_stamp < 1.5
+    watchdog = [e for e in arm.drain_events() if e.kind == "watchdog_stop"]
+    assert len(watchdog) == 1
+    # A fresh setpoint resumes motion.
+    goal = offset(arm.state().T_base_tcp, [0.0, -0.05, 0.0])
+    arm.set_target(goal, stamp_s=time.monotonic(), tracking=True)
+    assert wait_until(lambda: np.linalg.norm(arm.state().T_base_tcp[:3, 3] - goal[:3, 3]) < 1e-3, 1.0)
+
+
+def _approach_hand(arm: ServoArm, *, hand_dy_m: float, near_hand_ok: bool, duration_s: float) -> list[tuple[float, float, float]]:
+    """Aim 5 mm short of a hand point ``hand_dy_m`` ahead; log (distance, speed, factor)."""
+    T0 = arm.state().T_base_tcp.copy()
+    hand = T0[:3, 3] + np.array([0.0, hand_dy_m, 0.0])
+    arm.set_hand_points(np.array([hand, hand + [0.0, 0.0, 0.05]]), time.monotonic())
+    goal = offset(T0, [0.0, hand_dy_m - 0.005, 0.0])
+    t0 = time.monotonic()
+    log = []
+    while time.monotonic() - t0 < duration_s:
+        arm.set_target(goal, stamp_s=time.monotonic(), near_hand_ok=near_hand_ok)
+        st = arm.state()
+        log.append((float(np.linalg.norm(st.T_base_tcp[:3, 3] - hand)), st.tcp_speed_mps, st.speed_factor))
+        time.sleep(0.005)
+    return log
+
+
+SPEED_TOL_MPS = 0.01  # one cycle of measured-speed quantisation
+
+
+def test_speed_is_capped_near_the_hand(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    log = _approach_hand(arm, hand_dy_m=0.25, near_hand_ok=False, duration_s=2.0)
+    assert max(s for _, s, _ in log) > 0.2  # it did move fast outside the zone
+    for d, speed, _f in log:
+        if d < 0.2:
+            assert speed <= 0.15 + SPEED_TOL_MPS
+        if d < 0.1:
+            assert speed <= 0.15 * (d - 0.03) / 0.17 + SPEED_TOL_MPS
+    assert min(d for d, _, _ in log) >= 0.03 - 0.002  # never inside hand_stop_m
+    assert "hand_speed_cap" in {e.kind for e in arm.drain_events()}
+
+
+def test_speed_is_zero_at_hand_stop(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    log = _approach_hand(arm, hand_dy_m=0.025, near_hand_ok=False, duration_s=0.5)
+    assert max(s for _, s, _ in log) < 1e-9
+    assert log[-1][2] == 0.0
+    assert "hand_stop" in {e.kind for e in arm.drain_events()}
+
+
+def test_inside_hand_stop_the_arm_may_still_retreat(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T0 = arm.state().T_base_tcp.copy()
+    hand = T0[:3, 3] + np.array([0.0, 0.02, 0.0])  # a hand steps to 2 cm of the TCP
+    arm.set_hand_points(hand[None, :], time.monotonic())
+    # A setpoint beyond the hand: the arm stays where it is.
+    arm.set_target(offset(T0, [0.0, 0.10, 0.0]), stamp_s=time.monotonic())
+    time.sleep(0.3)
+    assert np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T0[:3, 3]) < 1e-6
+    # A setpoint away from the hand: the arm backs off, no faster than the zone's speed.
+    away = offset(T0, [0.0, -0.10, 0.0])
+    speeds = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.5:
+        arm.set_target(away, stamp_s=time.monotonic())
+        speeds.append(arm.state().tcp_speed_mps)
+        time.sleep(0.005)
+    d = float(np.linalg.norm(arm.state().T_base_tcp[:3, 3] - hand))
+    assert d > 0.08
+    assert max(speeds) <= 0.15 + SPEED_TOL_MPS
+    assert "hand_retreat" in {e.kind for e in arm.drain_events()}
+
+
+def test_near_hand_ok_lets_the_grasp_pose_creep_in(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    log = _approach_hand(arm, hand_dy_m=0.05, near_hand_ok=True, duration_s=2.5)
+    inside = [(d, s) for d, s, _ in log if d < 0.03]
+    assert inside, "the grasp pose must be reachable inside hand_stop_m"
+    assert max(s for _, s in inside) <= 0.02 + SPEED_TOL_MPS
+    assert min(d for d, _ in inside) < 0.01
+
+
+def test_speed_factor_only_slows(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    assert arm.set_speed_factor(3.0) == 1.0
+    T0 = arm.state().T_base_tcp.copy()
+
+    def peak_speed(goal: np.ndarray) -> float:
+        arm.set_target(goal, stamp_s=time.monotonic())
+        peak = 0.0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.5:
+            peak = max(peak, arm.state().tcp_speed_mps)
+            time.sleep(0.004)
+        return peak
+
+    fast = peak_speed(offset(T0, [0.0, 0.3, 0.0]))
+    assert 0.5 < fast <= 0.6 * 1.02
+    assert arm.set_speed_factor(0.25) == 0.25
+    slow = peak_speed(T0)
+    assert slow <= 0.15 * 1.02 and slow > 0.1
+    assert arm.state().speed_factor == pytest.approx(0.25)
+
+
+def test_hold_decelerates_and_stays(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T0 = arm.state().T_base_tcp.copy()
+    arm.set_target(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic())
+    assert wait_until(lambda: arm.state().tcp_speed_mps > 0.4, 1.0)
+    arm.hold()
+    assert wait_until(lambda: arm.state().settled, 1.0)
+    p = arm.state().T_base_tcp[:3, 3].copy()
+    time.sleep(0.2)
+    assert np.allclose(arm.state().T_base_tcp[:3, 3], p, atol=1e-6)
+
+
+def test_protective_stop_is_reported_and_clears_to_hold(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T0 = arm.state().T_base_tcp.copy()
+    arm.set_target(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic())
+    assert wait_until(lambda: arm.state().tcp_speed_mps > 0.2, 1.0)
+    arm.backend.trigger_safety(SafetyStatus.PROTECTIVE_STOP)  # type: ignore[attr-defined]
+    assert wait_until(lambda: arm.state().safety is SafetyStatus.PROTECTIVE_STOP, 0.5)
+    p = arm.state().T_base_tcp[:3, 3].copy()
+    time.sleep(0.1)
+    assert np.allclose(arm.state().T_base_tcp[:3, 3], p)  # the controller stopped it; nothing moves
+    arm.backend.trigger_safety(SafetyStatus.NORMAL)  # type: ignore[attr-defined]
+    assert wait_until(lambda: arm.state().safety is SafetyStatus.NORMAL and arm.state().settled, 0.5)
+    time.sleep(0.1)
+    assert np.allclose(arm.state().T_base_tcp[:3, 3], p)  # holds; the old setpoint is not resumed
+    kinds = [e.kind for e in arm.drain_events()]
+    assert "protective_stop" in kinds and "safety_cleared" in kinds
+
+
+def test_emergency_stop_is_reported(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    arm.backend.trigger_safety(SafetyStatus.EMERGENCY_STOP)  # type: ignore[attr-defined]
+    assert wait_until(lambda: arm.state().safety is SafetyStatus.EMERGENCY_STOP, 0.5)
+
+
+def test_lost_connection_faults_and_stops_the_thread(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    arm.backend.drop_connection()  # type: ignore[attr-defined]
+    assert wait_until(lambda: arm.state().safety is SafetyStatus.FAULT, 0.5)
+    assert "link was dropped" in arm.state().fault
+    assert arm._thread is not None
+    arm._thread.join(0.5)
+    assert not arm._thread.is_alive()
+    arm.close()
+
+
+def test_close_stops_the_arm_and_is_idempotent(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T0 = arm.state().T_base_tcp.copy()
+    arm.set_target(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic())
+    assert wait_until(lambda: arm.state().tcp_speed_mps > 0.4, 1.0)
+    t0 = time.monotonic()
+    arm.close()
+    assert time.monotonic() - t0 < 1.0
+    st = arm.state()
+    assert st.tcp_speed_mps < 0.01  # decelerated to rest before servo stop
+    assert arm._thread is not None and not arm._thread.is_alive()
+    q = arm.backend.joints_rad  # type: ignore[attr-defined]
+    arm.close()
+    arm.close()
+    assert np.allclose(arm.backend.joints_rad, q)  # type: ignore[attr-defined]
+    with pytest.raises(Exception):
+        arm.backend.read()
+
+
+def test_non_finite_setpoint_is_rejected(arm_factory: ArmFactory) -> None:
+    arm = arm_factory()
+    T = arm.state().T_base_tcp.copy()
+    T[0, 3] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        arm.set_target(T, stamp_s=time.monotonic())
+    with pytest.raises(ValueError):
+        arm.set_target(np.eye(3), stamp_s=time.monotonic())
+
+
+def test_ur5e_sim_defaults_to_500_hz() -> None:
+    from tests.control.conftest import sim_arm
+
+    arm = sim_arm(robot={"model": "ur5e", "rate_hz": None})
+    assert arm.backend.period_s == pytest.approx(0.002)
+    arm.close()
