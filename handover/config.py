@@ -39,8 +39,9 @@ class TaskConfig(Section):
     # The paper's rule: abort when for this long no hand-object pair is seen in both views or the
     # triangulation check fails.
     no_object_timeout_s: float = Field(default=10.0, gt=0, le=600)
-    # A perception result older than this never moves the arm: the arm holds.
-    target_max_age_s: float = Field(default=0.5, gt=0, le=10)
+    # A perception result older than this never moves the arm: the arm holds. (The control
+    # thread's watchdog, safety.setpoint_max_age_s, stops a tracking arm on the same age.)
+    target_max_age_s: float = Field(default=0.3, gt=0, le=10)
     # Holding on a stale target for this long aborts the trial.
     stale_timeout_s: float = Field(default=3.0, gt=0, le=60)
     # Close the gripper when the TCP is within these tolerances of the selected grasp.

@@ -48,6 +48,27 @@ def test_fsm_diagram() -> None:
     assert r.returncode == 0 and r.stdout.startswith("stateDiagram-v2") and "grasping --> retracting" in r.stdout
 
 
-def test_calibrate_handeye_entry_point() -> None:
-    r = subprocess.run([sys.executable, "-m", "calibration", "solve", "x"], cwd=ROOT, capture_output=True, text=True)
-    assert r.returncode == 2 and "not available yet" in r.stderr
+def test_console_scripts_are_installed() -> None:
+    bindir = Path(sys.executable).parent
+    for script in ("handover", "calibrate-handeye"):
+        r = subprocess.run([str(bindir / script), "--help"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and "usage:" in r.stdout
+
+
+def test_doctor_on_the_simulated_cell_passes() -> None:
+    r = cli("doctor")
+    assert r.returncode == 0 and "FAIL" not in r.stdout
+
+
+def test_doctor_on_an_unreachable_lab_cell_fails_fast_with_fixes() -> None:
+    import time
+
+    t0 = time.monotonic()
+    r = cli("doctor", "--config", str(ROOT / "config" / "lab.yaml"), "--set", "robot.host=127.0.0.1",
+            "--set", "gripper.host=127.0.0.1")
+    assert r.returncode == 3 and "Traceback" not in r.stderr
+    assert time.monotonic() - t0 < 20
+    lines = [line for line in r.stdout.splitlines() if line.startswith("FAIL")]
+    assert any("robot" in line and "robot.host" in line for line in lines)
+    assert any("gripper" in line and "63352" in line for line in lines)
+    assert any("calibration" in line and "does not exist" in line for line in lines)

@@ -1,0 +1,38 @@
+"""The README's two set-up commands, on a clean clone of the committed tree."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_readme_quickstart_has_exactly_the_two_commands() -> None:
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Quickstart", 1)[1].split("\n## ", 1)[0]
+    block = re.search(r"```sh\n(.*?)```", section, re.S)
+    assert block is not None
+    commands = [line.split("#", 1)[0].strip() for line in block.group(1).splitlines() if line.strip()]
+    assert commands == ["make demo", "make test"]
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "make test" in ci
+
+
+@pytest.mark.slow
+def test_make_demo_on_a_clean_clone(tmp_path: Path) -> None:
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True, timeout=120)
+    # `make test` itself is what runs this test, so the clone runs `make demo` (which builds the same
+    # environment) and the test target's recipe is checked to exist.
+    r = subprocess.run(["make", "demo"], cwd=clone, capture_output=True, text=True, timeout=480)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "trial 0: delivered" in r.stdout and "run folder:" in r.stdout
+    dry = subprocess.run(["make", "-n", "test"], cwd=clone, capture_output=True, text=True, timeout=60)
+    assert dry.returncode == 0 and "pytest" in dry.stdout
