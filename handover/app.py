@@ -274,7 +274,7 @@ class Runtime:
             raise
         self.records.add_trial(self._trial_record(index, outcome, setup))
         self.records.event("trial_finished", trial=index, outcome=outcome.outcome, failure=outcome.failure,
-                           t_s=outcome.t_s)
+                           handover_t_s=outcome.t_s)
         return outcome
 
     def _trial_record(self, index: int, out: TrialOutcome, setup: TrialSetup | None) -> TrialRecord:

@@ -67,6 +67,8 @@ TRANSITIONS: list[dict[str, Any]] = [
 MIN_HELD_WIDTH_M = 0.004
 # Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
 SPEED_SMOOTHING = 0.6
+# The arm's state goes into the events at this period (the timeline plot of the records).
+ARM_SAMPLE_PERIOD_S = 0.1
 
 
 def mermaid_diagram() -> str:
@@ -155,6 +157,7 @@ class HandoverTask:
         self._abort_reason = ""
         self._abort_outcome = "aborted"
         self._last_target: HandoverTarget | None = None
+        self._last_arm_sample_s = -float("inf")
 
     async def _after_state_change(self, event: Any) -> None:
         now = self.clock()
@@ -305,6 +308,10 @@ class HandoverTask:
         arm = self.arm.state()
         for ev in self.arm.drain_events():
             self.records.event("safety", safety=ev.kind, detail=ev.detail, data=ev.data, event_t_s=ev.t_s)
+        if now - self._last_arm_sample_s >= ARM_SAMPLE_PERIOD_S:
+            self._last_arm_sample_s = now
+            self.records.event("arm", state=self.state, speed_mps=arm.tcp_speed_mps, p_m=arm.T_base_tcp[:3, 3],
+                               factor=arm.speed_factor)
         if arm.safety is SafetyStatus.FAULT:
             raise HardwareError(arm.fault or "the robot connection was lost")
         if arm.safety is not SafetyStatus.NORMAL and self.state not in ("stopped", "done"):

@@ -99,6 +99,8 @@ class RunRecords:
 
     def event(self, kind: str, **data: Any) -> None:
         """Append one event line: ``{"t_s": seconds since the run started, "kind": ..., ...}``."""
+        if "t_s" in data or "kind" in data:
+            raise ValueError(f"event {kind!r}: 't_s' and 'kind' are the record's own fields")
         line = {"t_s": round(self._clock() - self._t0, 4), "kind": kind}
         line.update(_jsonable(data))
         text = json.dumps(line, separators=(",", ":"))
@@ -129,7 +131,7 @@ class RunRecords:
             "gamma_5s": mean("gamma_5s"),
             "mu": mean("mu"),
             "median_t_s": float(np.median(times)) if times else None,
-            "hand_contacts": int(sum(contacts)) if contacts else (0 if n else None),
+            "hand_contacts": int(sum(contacts)) if contacts else None,
             "trials": n,
         }
 

@@ -1,0 +1,72 @@
+"""Run records and reports: schema names, atomic summary, events that survive a cut line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from handover.config import HandoverConfig
+from handover.records import RunRecords, TrialRecord
+from handover.report import write_plots, write_report
+from handover.scores import efficiency_score, delivery_score, score_trial
+
+
+def test_scores_follow_the_paper() -> None:
+    assert delivery_score(0.0) == 1.0 and delivery_score(250.0) == 0.5 and delivery_score(600.0) == 0.0
+    assert efficiency_score(1.0) == 1.0 and efficiency_score(8.0) == pytest.approx(0.5)
+    assert efficiency_score(15.0) == 0.0 and efficiency_score(3.0, tau_s=5.0) == pytest.approx(0.5)
+    s = score_trial(grasped=True, delivered=False, t_s=4.0, d_mm=10.0, filled=True)
+    assert (s.G, s.D, s.delta, s.gamma, s.mu) == (1.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def make_run(tmp_path: Path) -> RunRecords:
+    rec = RunRecords(tmp_path, HandoverConfig(), command="test")
+    for i, (obj, outcome) in enumerate([("red_cup", "delivered"), ("red_cup", "aborted"), ("wine_glass", "delivered")]):
+        rec.event("trial_started", trial=i)
+        rec.event("transition", src="idle", dst="waiting_for_object", trigger="begin", reason="")
+        rec.event("arm", state="approaching", speed_mps=0.3, p_m=[0.4, 0, 0.4], factor=1.0)
+        delivered = outcome == "delivered"
+        scores = score_trial(grasped=delivered, delivered=delivered, t_s=5.0, d_mm=20.0).as_dict()
+        rec.add_trial(TrialRecord(trial=i, object=obj, location=1, style="still", outcome=outcome,
+                                  failure="" if delivered else "object withdrawn by 0.20 m", t_s=5.0 if delivered else None,
+                                  d_mm=20.0 if delivered else None, scores=scores, hand_contacts=0,
+                                  min_hand_clearance_m=0.05))
+        rec.event("trial_finished", trial=i, outcome=outcome, failure="", handover_t_s=5.0)
+    return rec
+
+
+def test_summary_schema_and_aggregate(tmp_path: Path) -> None:
+    rec = make_run(tmp_path)
+    rec.close()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    t = summary["trials"][0]
+    for key in ("object", "filled", "location", "style", "seed", "outcome", "failure", "t_s", "d_mm", "scores",
+                "hand_contacts", "min_hand_clearance_m"):
+        assert key in t
+    assert set(t["scores"]) == {"delta", "gamma", "gamma_5s", "mu", "G", "D"}
+    agg = summary["aggregate"]
+    assert set(agg) == {"G", "D", "delta", "gamma", "gamma_5s", "mu", "median_t_s", "hand_contacts", "trials"}
+    assert agg["trials"] == 3 and agg["D"] == pytest.approx(2 / 3) and agg["median_t_s"] == 5.0
+    assert not (tmp_path / "summary.json.tmp").exists()
+
+
+def test_events_reserve_their_own_fields(tmp_path: Path) -> None:
+    rec = RunRecords(tmp_path, HandoverConfig(), command="test")
+    with pytest.raises(ValueError, match="own fields"):
+        rec.event("x", t_s=1.0)
+    rec.close()
+
+
+def test_report_and_plots_from_a_run_folder(tmp_path: Path) -> None:
+    rec = make_run(tmp_path)
+    rec.close()
+    with open(tmp_path / "events.jsonl", "a") as fh:
+        fh.write('{"t_s": 9.9, "kind": "cut')  # a line cut by a kill
+    plots = write_plots(tmp_path)
+    assert {p.name for p in plots} == {"scores.png", "timeline.png"}
+    assert all(p.stat().st_size > 1000 and p.read_bytes()[:4] == b"\x89PNG" for p in plots)
+    text = write_report(tmp_path).read_text()
+    assert "| red_cup | 2 | 0.50 | 0.50 |" in text and "### wine_glass" in text
+    assert "1x object withdrawn by 0.20 m" in text and "![scores.png](scores.png)" in text
