@@ -1,10 +1,13 @@
 """Perception benchmarks: latency per stage on synthetic data, printed as p50 / p95 in ms.
 
-    python benchmarks/perception.py --stages geometry [--repeats 100] [--threads 2]
+    python benchmarks/perception.py --stages geometry,rgb [--repeats 100] [--threads 2]
 
 Sections (``--stages``, comma-separated):
   geometry  visual hull carve, mask outlier removal, quality, grasp sampling (200), hand filter,
             on one stereo pair of 640x480 masks (a hand holding a cup), 0.52 m cube, 1 cm voxels.
+  rgb       the RGB observer on a stereo pair at 1280x720: MediaPipe hand (tracked in its crop) +
+            silhouette, wrist pose (PnP per view + two-view triangulation), object mask (GrabCut),
+            the triangulation check; a drawn hand ~60-110 px tall holding a red ball.
 
 Each section is a function returning {stage: [seconds per run]}; add new sections to ``SECTIONS``.
 Not a timed test: the figures depend on the machine. Exit codes: 0 done, 2 bad arguments.
@@ -85,7 +88,65 @@ def _geometry_scene(scene: object, repeats: int, warmup: int) -> SectionResult:
     return SectionResult(timings, counts)
 
 
-SECTIONS: dict[str, Callable[[int, int], dict[str, SectionResult]]] = {"geometry": bench_geometry}
+def _rgb_frame(palm_px: float):
+    """A stereo pair at 1280x720: a drawn hand (upright) at a 3-D wrist position, a red ball in its grip."""
+    import cv2
+    import numpy as np
+
+    from handover.types import CameraFrame, StereoFrame
+    from perception.triangulation import project_base_points
+    from tests.perception_rgb.conftest import make_calib
+    from tests.perception_rgb.synthetic_hand import draw_hand
+
+    calibs = (make_calib("left", [0.2, 0.9, 0.6]), make_calib("right", [0.2, -0.9, 0.6]))
+    wrist = np.array([0.6, 0.0, 0.30])
+    ball = wrist + np.array([0.0, 0.0, 0.09])
+    frames = []
+    rng = np.random.default_rng(0)
+    for c in calibs:
+        noise = cv2.resize(rng.normal(0, 6, (90, 160, 3)), (c.width, c.height))
+        img = np.clip(np.array([70.0, 80.0, 95.0]) + noise, 0, 255).astype(np.uint8)
+        u, v = project_base_points(c, wrist[None])[0][0]
+        bu, bv = project_base_points(c, ball[None])[0][0]
+        cv2.circle(img, (int(bu), int(bv)), int(0.55 * palm_px), (200, 30, 30), -1, cv2.LINE_AA)
+        draw_hand(img, (u, v), palm_px)
+        frames.append(CameraFrame(c.name, 0, 0.0, img))
+    return StereoFrame(0, 0.0, tuple(frames), calibs)
+
+
+def bench_rgb(repeats: int, warmup: int) -> dict[str, SectionResult]:
+    """The RGB observer, steady state (hand tracked in both views), at two hand sizes."""
+    return {f"rgb 1280x720 stereo, hand ~{int(2.1 * palm)} px tall": _rgb_scene(palm, repeats, warmup)
+            for palm in (30.0, 50.0)}
+
+
+def _rgb_scene(palm_px: float, repeats: int, warmup: int) -> SectionResult:
+    from perception.config import PerceptionConfig
+    from perception.rgb import STAGES, RGBObserver
+
+    frame = _rgb_frame(palm_px)
+    observer = RGBObserver(PerceptionConfig())
+    timings: Timings = {}
+    found = valid = 0
+    for _ in range(max(warmup, 15)):  # the search sweeps the tiles until both views track the hand
+        observer.observe(frame)
+    calls0 = sum(h.calls for h in observer._hands.values())  # type: ignore[attr-defined]
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        obs = observer.observe(frame)
+        total = time.perf_counter() - t0
+        for stage in STAGES:
+            timings.setdefault(stage, []).append(observer.timings_s[stage])
+        timings.setdefault("total", []).append(total)
+        found += sum(v.hand_box is not None for v in obs.views)
+        valid += int(obs.valid)
+    calls = sum(h.calls for h in observer._hands.values()) - calls0  # type: ignore[attr-defined]
+    observer.close()
+    return SectionResult(timings, {"hands found (views x runs)": found, "valid": valid,
+                                   "mediapipe calls / frame": round(calls / repeats, 2)})  # type: ignore[dict-item]
+
+
+SECTIONS: dict[str, Callable[[int, int], dict[str, SectionResult]]] = {"geometry": bench_geometry, "rgb": bench_rgb}
 
 
 def report(section: str, result: SectionResult) -> None:

@@ -18,6 +18,15 @@ class CameraConfig(Section):
     depth: bool = False  # also stream aligned depth (for the depth baseline)
     # YAML file with K (3x3), dist, width, height and T_base_cam (4x4); empty: built-in (sim/scripted).
     calibration: str = ""
+    # Hand search region [x0, y0, x1, y1] in pixels (where people hand over); empty: the whole frame.
+    roi: list[float] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _roi(self) -> "CameraConfig":
+        r = self.roi
+        if r and (len(r) != 4 or not (0 <= r[0] < r[2] <= self.width and 0 <= r[1] < r[3] <= self.height)):
+            raise ValueError(f"camera {self.name}: roi must be [x0, y0, x1, y1] inside {self.width}x{self.height}, got {r}")
+        return self
 
 
 def _default_views() -> list[CameraConfig]:
@@ -31,18 +40,78 @@ class CamerasConfig(Section):
     sync_tolerance_s: float = Field(default=0.02, gt=0, le=1.0)
     # A camera that delivers no frame for this long is a hardware fault.
     frame_timeout_s: float = Field(default=2.0, gt=0, le=30)
+    # type recording: the recording folder (with recording.yaml; see perception/cameras/recording.py).
+    recording: str = ""
+    # Recordings: 1 plays at the recorded rate (paced to the stamps), 2 twice as fast, 0 as fast as read.
+    playback_speed: float = Field(default=1.0, ge=0, le=100)
+    # `handover record`: mp4 (H.264, one file per camera) or png / jpg (a folder of images per camera).
+    record_format: Literal["mp4", "png", "jpg"] = "mp4"
+    # A RealSense that drops off USB is reconnected: this many attempts, this far apart, then a fault.
+    reconnect_attempts: int = Field(default=5, ge=0, le=100)
+    reconnect_wait_s: float = Field(default=1.0, gt=0, le=30)
 
     @model_validator(mode="after")
     def _unique(self) -> "CamerasConfig":
         names = [v.name for v in self.views]
         if len(set(names)) != len(names):
             raise ValueError(f"camera names must be unique, got {names}")
+        if self.type == "realsense":
+            serials = [v.serial for v in self.views]
+            if not all(serials):
+                raise ValueError("cameras.type realsense: every view needs its serial (rs-enumerate-devices lists them)")
+            if len(set(serials)) != len(serials):
+                raise ValueError(f"camera serials must be unique, got {serials}")
         return self
 
 
 class TriangulationConfig(Section):
     # The paper's check: the object centroid reprojects within 5 px in each view.
     max_reprojection_px: float = Field(default=5.0, gt=0, le=100)
+
+
+class HandConfig(Section):
+    # mediapipe: MediaPipe Hands (models in the wheel); frankmocap: a slot for the paper's hand model.
+    type: Literal["mediapipe", "frankmocap"] = "mediapipe"
+    weights: str = ""  # frankmocap checkpoint
+    model_complexity: int = Field(default=0, ge=0, le=1)  # MediaPipe: 0 lite (fast), 1 full
+    min_detection_confidence: float = Field(default=0.5, gt=0, lt=1)
+    min_tracking_confidence: float = Field(default=0.5, gt=0, lt=1)
+    max_hands: int = Field(default=1, ge=1, le=4)
+    prefer: Literal["any", "left", "right"] = "any"  # which hand, when several are seen
+    mirrored_input: bool = False  # True only for selfie-style (horizontally flipped) images
+    # Crop search for small hands (~60 px at 1-2 m in 1280x720): track in a crop of crop_scale x the
+    # hand's size (at least min_crop_px); a lost hand keeps its crop for track_frames frames.
+    crop_scale: float = Field(default=3.0, ge=1.5, le=10)
+    min_crop_px: int = Field(default=192, ge=64, le=2160)
+    track_frames: int = Field(default=5, ge=0, le=300)
+    full_frame: bool = True  # search the full frame (or the view's roi) when nothing is tracked
+    # ... and this many tiles of tile_px squares per frame, round robin (0: no tiles).
+    tiles_per_frame: int = Field(default=1, ge=0, le=32)
+    tile_px: int = Field(default=400, ge=96, le=2160)
+    # Silhouette widths as fractions of the palm length (wrist to middle knuckle) in the image.
+    finger_width_ratio: float = Field(default=0.22, gt=0, le=1)
+    thumb_width_ratio: float = Field(default=0.26, gt=0, le=1)
+    palm_margin_ratio: float = Field(default=0.05, ge=0, le=0.5)
+    # Landmarks reprojecting worse than this are left out of the two-view wrist refinement.
+    max_landmark_reprojection_px: float = Field(default=12.0, gt=0, le=200)
+
+
+class ObjectConfig(Section):
+    # grabcut: no weights (GrabCut seeded from where the hand holds); fastsam: FastSAM through
+    # ultralytics with a weights file; doh100: a slot for the 100DOH hand-object detector.
+    type: Literal["grabcut", "fastsam", "doh100"] = "grabcut"
+    weights: str = ""  # fastsam / doh100 checkpoint path
+    device: Literal["cpu", "cuda"] = "cpu"
+    # The object is searched in the hand's box grown by this factor (it is held, so it is near).
+    search_scale: float = Field(default=2.2, ge=1.0, le=6)
+    grabcut_iterations: int = Field(default=2, ge=1, le=10)
+    work_px: int = Field(default=96, ge=32, le=1024)  # GrabCut runs at most this big (then upsampled)
+    # An object mask smaller / larger than these multiples of the hand's area is rejected.
+    min_area_ratio: float = Field(default=0.03, gt=0, le=10)
+    max_area_ratio: float = Field(default=8.0, gt=0, le=100)
+    fastsam_imgsz: int = Field(default=640, ge=128, le=2048)
+    fastsam_conf: float = Field(default=0.4, gt=0, lt=1)
+    fastsam_iou: float = Field(default=0.9, gt=0, lt=1)
 
 
 class ReconstructionConfig(Section):
@@ -131,5 +200,7 @@ class PerceptionConfig(Section):
     # rgb: MediaPipe hands + object segmentation on real images.
     type: Literal["scripted", "sim", "rgb"] = "scripted"
     triangulation: TriangulationConfig = TriangulationConfig()
+    hand: HandConfig = HandConfig()
+    object: ObjectConfig = ObjectConfig()
     reconstruction: ReconstructionConfig = ReconstructionConfig()
     grasps: GraspConfig = GraspConfig()

@@ -36,11 +36,15 @@ class PerceptionWorker:
     """One thread running a ``Perceiver`` on the newest frame from ``frames``.
 
     Exceptions inside the chain end the worker with ``error`` set; the owner reports it.
+    ``on_result(frame, target)`` runs on this thread after each result is published (overlays,
+    video); it must be quick and must not raise.
     """
 
     def __init__(self, perceiver: Perceiver, frames: Latest[StereoFrame], targets: Latest[HandoverTarget],
-                 tcp_pose: Callable[[], Mat4], *, clock: Callable[[], float] = time.monotonic) -> None:
+                 tcp_pose: Callable[[], Mat4], *, clock: Callable[[], float] = time.monotonic,
+                 on_result: Callable[[StereoFrame, HandoverTarget], None] | None = None) -> None:
         self.perceiver = perceiver
+        self._on_result = on_result
         self._frames = frames
         self._targets = targets
         self._tcp_pose = tcp_pose
@@ -69,6 +73,8 @@ class PerceptionWorker:
                 self.latencies_s.append(self._clock() - t0)
                 self.processed += 1
                 self._targets.put(target, target.t_s)
+                if self._on_result is not None:
+                    self._on_result(item.value, target)
         except Exception as exc:  # reported by the owner; perception must not die silently
             self.error = exc
             log.exception("the perception worker stopped")

@@ -112,7 +112,8 @@ def _yaml_keys(node: object, prefix: str = "") -> set[str]:
 def test_lab_yaml_lists_every_key_with_a_comment() -> None:
     text = (ROOT / "config" / "lab.yaml").read_text()
     listed = _yaml_keys(yaml.safe_load(text))
-    schema = _keys(HandoverConfig) - {k for k in _keys(HandoverConfig) if k.startswith("scripted.")}
+    # The scripted person and the MuJoCo cell are not parts of a real cell.
+    schema = {k for k in _keys(HandoverConfig) if not k.startswith(("scripted.", "sim."))}
     assert schema - listed == set(), "config/lab.yaml misses keys"
     for line in text.splitlines():
         stripped = line.strip()

@@ -1,0 +1,21 @@
+"""Hands per view: detection (MediaPipe, a FrankMocap slot), the silhouette mask and the wrist pose."""
+
+from __future__ import annotations
+
+from handover.types import Box
+from perception.config import HandConfig
+from perception.hands.base import HandDetection, HandDetector
+
+
+def make_hand_detector(cfg: HandConfig, roi: Box | None = None) -> HandDetector:
+    """One view's hand detector (each view has its own: detectors keep tracking state)."""
+    if cfg.type == "mediapipe":
+        from perception.hands.mediapipe_hands import MediaPipeHands
+
+        return MediaPipeHands(cfg, roi=roi)
+    from perception.hands.frankmocap import FrankMocapHands
+
+    return FrankMocapHands(cfg)
+
+
+__all__ = ["HandDetection", "HandDetector", "make_hand_detector"]

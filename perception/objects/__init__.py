@@ -1,0 +1,24 @@
+"""The object held by the hand: box and mask per view (GrabCut, FastSAM, a 100DOH slot)."""
+
+from __future__ import annotations
+
+from perception.config import ObjectConfig
+from perception.objects.base import ObjectDetection, ObjectSegmenter
+
+
+def make_object_segmenter(cfg: ObjectConfig) -> ObjectSegmenter:
+    """The configured object backend. Heavy backends are imported only when chosen."""
+    if cfg.type == "grabcut":
+        from perception.objects.grabcut import GrabCutObjects
+
+        return GrabCutObjects(cfg)
+    if cfg.type == "fastsam":
+        from perception.objects.fastsam import FastSAMObjects
+
+        return FastSAMObjects(cfg)
+    from perception.objects.doh100 import Doh100Detector
+
+    return Doh100Detector(cfg)
+
+
+__all__ = ["ObjectDetection", "ObjectSegmenter", "make_object_segmenter"]

@@ -1,0 +1,65 @@
+"""The live view (``--viz``): images, masks, clouds, grasps and the arm streamed to rerun.
+
+rerun-sdk is an optional extra (``pip install -e ".[viz]"`` or ``pip install rerun-sdk``), imported
+only here. ``LiveView(spawn=True)`` opens the viewer; ``LiveView(save="run.rrd")`` writes a file to
+open later with ``rerun run.rrd``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from handover.errors import NotAvailableError
+from handover.types import Mat4, Observation, StereoFrame
+
+
+def import_rerun() -> Any:
+    try:
+        import rerun as rr
+    except ImportError:
+        raise NotAvailableError("--viz needs the rerun viewer, which is not installed: pip install -e \".[viz]\" "
+                                "(or pip install rerun-sdk)") from None
+    return rr
+
+
+class LiveView:
+    def __init__(self, *, spawn: bool = True, save: str | Path | None = None, app_id: str = "handover") -> None:
+        rr = import_rerun()
+        self.rr = rr
+        rr.init(app_id, spawn=spawn and save is None)
+        if save is not None:
+            rr.save(str(save))
+
+    def log_frame(self, frame: StereoFrame, obs: Observation | None = None) -> None:
+        rr = self.rr
+        rr.set_time_seconds("capture", frame.t_s)
+        for i, (f, calib) in enumerate(zip(frame.frames, frame.calibrations)):
+            base = f"world/{calib.name}"
+            T = calib.T_base_cam
+            rr.log(base, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+            rr.log(f"{base}/image", rr.Pinhole(image_from_camera=calib.K, width=calib.width, height=calib.height))
+            rr.log(f"{base}/image", rr.Image(f.image))
+            if obs is not None and i < len(obs.views):
+                v = obs.views[i]
+                seg = np.zeros(f.image.shape[:2], np.uint8)
+                if v.hand_mask is not None:
+                    seg[v.hand_mask] = 1
+                if v.object_mask is not None:
+                    seg[v.object_mask] = 2
+                rr.log(f"{base}/image/masks", rr.SegmentationImage(seg))
+                if v.landmarks_px is not None:
+                    rr.log(f"{base}/image/landmarks", rr.Points2D(v.landmarks_px, radii=2))
+        if obs is not None and obs.object_centroid_base is not None:
+            rr.log("world/object_centroid", rr.Points3D(obs.object_centroid_base.reshape(1, 3), radii=0.01))
+        if obs is not None and obs.T_base_wrist is not None:
+            self.log_pose("world/wrist", obs.T_base_wrist)
+
+    def log_points(self, path: str, points_base: NDArray[np.floating], colour: tuple[int, int, int] = (200, 200, 200)) -> None:
+        self.rr.log(path, self.rr.Points3D(np.asarray(points_base).reshape(-1, 3), colors=[colour], radii=0.003))
+
+    def log_pose(self, path: str, T: Mat4) -> None:
+        self.rr.log(path, self.rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3], axis_length=0.05))
