@@ -40,6 +40,14 @@ from perception.pipeline import PerceptionWorker, Perceiver
 log = logging.getLogger(__name__)
 
 FAULT_POLL_S = 0.1
+LOSSLESS_POLL_S = 0.002
+
+
+@dataclass(frozen=True)
+class EndOfStreamMarker:
+    """Queued after a recording's last frame in lossless runs."""
+
+    camera: str
 
 
 @dataclass
@@ -52,6 +60,7 @@ class Cell:
     perceiver: Perceiver
     scene: Scene | None = None  # the scripted or simulated scene; a real cell has none
     started: list[str] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
@@ -59,6 +68,14 @@ def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
     from control.factory import make_arm, make_gripper
     from perception.cameras.factory import make_cameras
 
+    if cfg.cameras.type == "sim" or cfg.perception.type == "sim":
+        if cfg.cameras.type != "sim" or cfg.perception.type != "sim":
+            raise NotAvailableError("the MuJoCo cell needs cameras.type sim and perception.type sim together")
+        from handover.simrun import build_mujoco_cell
+
+        cell, stop_world = build_mujoco_cell(cfg, None, seed=cfg.run.seed, clock=clock)
+        cell.extra["on_close"] = stop_world
+        return cell
     scene = None
     probe = None
     if cfg.perception.type == "scripted":
@@ -69,20 +86,22 @@ def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
         scene = ScriptedPerson(cfg.scripted, seed=cfg.run.seed, delivery_xy_m=tuple(cfg.task.delivery_pose[:2]),
                                clock=clock)
         probe = scene.probe
-    elif cfg.perception.type in ("sim", "rgb"):
-        raise NotAvailableError(
-            f"perception.type {cfg.perception.type!r} is not available yet in this release; "
-            f"use perception.type: scripted"
-        )
     cameras = make_cameras(cfg.cameras, clock=clock)
     arm = make_arm(cfg.robot, cfg.control, cfg.safety, clock=clock)
     gripper = make_gripper(cfg.gripper, object_probe=probe, clock=clock)
+    perceiver: Perceiver
     if scene is not None:
         from sim.scripted import ScriptedPerceiver
 
-        perceiver: Perceiver = ScriptedPerceiver(scene, cfg.task, gripper)
-    else:  # pragma: no cover - guarded above until the real chain lands
-        raise NotAvailableError("no perception backend configured")
+        perceiver = ScriptedPerceiver(scene, cfg.task, gripper)
+    else:
+        from handover.simrun import reachable_check
+        from perception.chain import ChainPerceiver
+        from perception.rgb import RGBObserver
+
+        observer = RGBObserver.from_config(cfg)
+        observer.warm_up([c.name for c in cameras])  # a missing model fails now, not mid-handover
+        perceiver = ChainPerceiver.from_config(cfg, observer, reachable=reachable_check(cfg))
     return Cell(arm=arm, gripper=gripper, cameras=cameras, perceiver=perceiver, scene=scene)
 
 
@@ -90,8 +109,20 @@ class Runtime:
     """Starts, runs and stops one cell. ``run()`` returns the process exit code."""
 
     def __init__(self, cfg: HandoverConfig, cell: Cell, records: RunRecords, *,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, first_trial: int = 0, lossless: bool = False,
+                 end_of_stream_ok: bool = False) -> None:
         self.cfg = cfg
+        # lossless: every stereo frame reaches the perception worker (dry runs of recordings);
+        # live cells pass only the newest frame on.
+        self.lossless = lossless
+        # end_of_stream_ok: the end of a recording ends the run cleanly (exit 0), not as an abort.
+        self.end_of_stream_ok = end_of_stream_ok
+        self.first_trial = first_trial
+        # Called on the worker thread after each processed frame (e.g. the video writer); must be quick.
+        self.frame_hooks: list[Callable[[StereoFrame, HandoverTarget, str], None]] = []
+        # Called once after the perception worker has stopped (flush writers); must not raise.
+        self.close_hooks: list[Callable[[], None]] = []
+        self._task: HandoverTask | None = None
         self.cell = cell
         self.records = records
         self.clock = clock
@@ -105,8 +136,9 @@ class Runtime:
         self._stop_reason = ""
         self._ended_cameras: set[str] = set()
         self._shutting_down = False
+        self._pending: list[asyncio.Task[None]] = []  # strong references to fire-and-forget tasks
         self._camera_error: BaseException | None = None
-        self._frame_queue: asyncio.Queue[CameraFrame] = asyncio.Queue(maxsize=64)
+        self._frame_queue: asyncio.Queue[CameraFrame | EndOfStreamMarker] = asyncio.Queue(maxsize=64)
 
     # ---------------------------------------------------------------- lifecycle
     def request_stop(self, reason: str) -> None:
@@ -129,7 +161,19 @@ class Runtime:
             cell.started.append(f"camera:{cam.name}")
 
         def on_frame(frame: CameraFrame) -> None:
-            loop.call_soon_threadsafe(self._enqueue, frame)
+            if not self.lossless:
+                loop.call_soon_threadsafe(self._enqueue, frame)
+                return
+            # Lossless (dry runs): the camera thread waits for room, so a recording is read no
+            # faster than the chain processes it; a stop request ends the wait.
+            fut = asyncio.run_coroutine_threadsafe(self._frame_queue.put(frame), loop)
+            while not self._shutting_down:
+                try:
+                    fut.result(timeout=0.2)
+                    return
+                except concurrent.futures.TimeoutError:
+                    continue
+            fut.cancel()
 
         def on_end(name: str, error: BaseException | None) -> None:
             loop.call_soon_threadsafe(self._camera_ended, name, error)
@@ -139,8 +183,17 @@ class Runtime:
             th.start()
             self._camera_threads.append(th)
         self._worker = PerceptionWorker(cell.perceiver, self.frames, self.targets,
-                                        lambda: cell.arm.state().T_base_tcp, clock=self.clock)
+                                        lambda: cell.arm.state().T_base_tcp, clock=self.clock,
+                                        on_result=self._on_result if self.frame_hooks else None)
         self._worker.start()
+
+    def _on_result(self, frame: StereoFrame, target: HandoverTarget) -> None:
+        state = self._task.state if self._task is not None else "idle"
+        for hook in self.frame_hooks:
+            try:
+                hook(frame, target, state)
+            except Exception:  # an overlay must never stop perception
+                log.exception("frame hook failed")
 
     def _enqueue(self, frame: CameraFrame) -> None:
         try:
@@ -158,14 +211,31 @@ class Runtime:
             self._camera_error = error
             self.request_stop(f"camera {name}: {error}")
         elif error is None and not self._stop.is_set():
-            self.request_stop(f"camera {name}: end of stream")
+            if self.lossless:
+                # Drain first: the sync loop stops the run once every frame before this is processed.
+                self._pending.append(asyncio.get_running_loop().create_task(self._frame_queue.put(EndOfStreamMarker(name))))
+            else:
+                self.request_stop(f"camera {name}: end of stream")
 
     async def _sync_loop(self) -> None:
+        ended: set[str] = set()
         while True:
             frame = await self._frame_queue.get()
+            if isinstance(frame, EndOfStreamMarker):
+                ended.add(frame.camera)
+                if len(ended) == len(self.cell.cameras):
+                    worker = self._worker
+                    while worker is not None and worker.processed < worker.taken_count and worker.error is None:
+                        await asyncio.sleep(LOSSLESS_POLL_S)
+                    self.request_stop(f"camera {frame.camera}: end of stream")
+                continue
             stereo = self.sync.push(frame)
             if stereo is not None:
                 self.frames.put(stereo, stereo.t_s)
+                if self.lossless and self._worker is not None:
+                    # Every stereo frame is processed: wait for the worker to take this one.
+                    while self._worker.taken_seq < self.frames.seq and self._worker.error is None:
+                        await asyncio.sleep(LOSSLESS_POLL_S)
 
     async def _fault_watch(self) -> None:
         while True:
@@ -189,6 +259,11 @@ class Runtime:
             self._worker.stop()
         for cam in cell.cameras:
             cam.close()
+        for hook in self.close_hooks:
+            try:
+                hook()
+            except Exception:
+                log.exception("close hook failed")
         try:
             await asyncio.get_running_loop().run_in_executor(self._gripper_pool, cell.gripper.close)
         except Exception:
@@ -210,12 +285,13 @@ class Runtime:
             await self._start()
             helpers = [asyncio.create_task(self._sync_loop(), name="stereo-sync"),
                        asyncio.create_task(self._fault_watch(), name="fault-watch")]
-            for i in range(self.cfg.run.trials):
+            for i in range(self.first_trial, self.first_trial + self.cfg.run.trials):
                 if self._stop.is_set():
                     break
                 outcome = await self._run_one(i, helpers[1])
                 if outcome is None:
-                    code = ExitCode.TASK_FAILED
+                    ended = self._stop_reason.endswith("end of stream")
+                    code = ExitCode.OK if ended and self.end_of_stream_ok else ExitCode.TASK_FAILED
                     break
                 if outcome.final_state == "stopped":
                     raise HardwareError("the robot is in a protective or emergency stop; clear it on the "
@@ -239,7 +315,14 @@ class Runtime:
             self.records.extra["perception"] = self._worker.stats() if self._worker else {}
             self.records.extra["control"] = self.cell.arm.stats()
             self.records.extra["stopped_by"] = self._stop_reason
+            sim = self.cell.extra.get("sim")
+            if sim is not None:
+                self.records.extra["sim"] = sim.stats()
         return code
+
+    @property
+    def stop_reason(self) -> str:
+        return self._stop_reason
 
     async def _run_one(self, index: int, fault_watch: asyncio.Task[None]) -> TrialOutcome | None:
         """One trial, raced against a stop request and component faults. None when interrupted."""
@@ -248,6 +331,7 @@ class Runtime:
         self.records.event("trial_started", trial=index, **(setup.__dict__ if setup else {}))
         task = HandoverTask(cfg=self.cfg.task, arm=self.cell.arm, gripper=self.cell.gripper, targets=self.targets,
                             records=self.records, clock=self.clock, gripper_executor=self._gripper_pool)
+        self._task = task
         trial = asyncio.create_task(task.run_trial(), name=f"trial-{index}")
         stopper = asyncio.create_task(self._stop.wait())
         done, _ = await asyncio.wait({trial, stopper, fault_watch}, return_when=asyncio.FIRST_COMPLETED)
@@ -293,14 +377,26 @@ class Runtime:
         )
 
 
-def run_handover(cfg: HandoverConfig, out_dir: Path, *, command: str) -> tuple[ExitCode, RunRecords]:
+def run_handover(cfg: HandoverConfig, out_dir: Path, *, command: str, video_path: Path | None = None,
+                 dry_run: bool = False) -> tuple[ExitCode, RunRecords]:
     """Build the cell, run it on a fresh event loop, always write the records. Blocks for the run."""
     clock = time.monotonic
     records = RunRecords(out_dir, cfg, command=command, clock_s=clock)
+    cell: Cell | None = None
     try:
         cell = build_cell(cfg, clock=clock)
-        runtime = Runtime(cfg, cell, records, clock=clock)
+        runtime = Runtime(cfg, cell, records, clock=clock, lossless=dry_run, end_of_stream_ok=dry_run)
+        if dry_run:
+            from handover.dryrun import DryRunOutputs
+
+            DryRunOutputs(runtime, out_dir, overlay_fps=min(v.fps for v in cfg.cameras.views))
+        if video_path is not None:
+            from handover.video import attach_video
+
+            attach_video(runtime, video_path)
         code = asyncio.run(runtime.run())
         return code, records
     finally:
+        if cell is not None and "on_close" in cell.extra:
+            cell.extra["on_close"]()
         records.close()

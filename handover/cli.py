@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from handover.config import ConfigError, HandoverConfig, default_config_path, load_config
-from handover.errors import ExitCode, NotAvailableError, exit_code_for
+from handover.errors import ExitCode, InputError, NotAvailableError, exit_code_for
 from handover.logs import add_file_log, setup_logging
 
 log = logging.getLogger("handover")
@@ -42,26 +42,33 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="closed-loop handovers in the MuJoCo cell")
     _config_args(p)
-    p.add_argument("--object", metavar="NAME")
-    p.add_argument("--location", type=int, choices=[1, 2, 3])
+    p.add_argument("--object", metavar="NAME", help="small_white_cup, red_cup, beer_cup, wine_glass, tea_box, "
+                                                    "cracker_box, screwdriver or bottle (default: sim.object)")
+    p.add_argument("--location", type=int, choices=[1, 2, 3], help="handover location (default: from the seed)")
+    p.add_argument("--style", choices=["hold", "sway", "never", "withdraw"], help="how the person behaves")
+    p.add_argument("--filled", action="store_true", help="the container is filled (rice)")
     p.add_argument("--trials", type=int, metavar="N")
     p.add_argument("--seed", type=int, metavar="S")
     p.add_argument("--out", metavar="DIR")
-    p.add_argument("--video", action="store_true")
-    p.set_defaults(func=_not_yet("sim", "the MuJoCo simulator"))
+    p.add_argument("--video", action="store_true", help="write an MP4 of both views with masks, reconstruction, grasp")
+    p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("bench", help="the benchmark protocol in simulation, with the paper's scores")
     _config_args(p)
-    p.add_argument("--trials-per-config", type=int, metavar="K")
+    p.add_argument("--trials-per-config", type=int, metavar="K", default=1, help="trials of each configuration")
     p.add_argument("--seed", type=int, metavar="S")
     p.add_argument("--out", metavar="DIR")
-    p.set_defaults(func=_not_yet("bench", "the simulated benchmark"))
+    p.add_argument("--objects", metavar="A,B", help="only these objects (default: all 8)")
+    p.add_argument("--locations", metavar="1,2,3", help="only these handover locations")
+    p.add_argument("--styles", metavar="hold,sway", help="only these ways of holding (default: hold,sway)")
+    p.add_argument("--fillings", metavar="empty,filled", help="only these fillings of the containers")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("record", help="record both cameras and their calibration into a recording folder")
     _config_args(p)
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--seconds", type=float, metavar="S")
-    p.set_defaults(func=_not_yet("record", "RealSense capture"))
+    p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("doctor", help="check every configured device without moving anything")
     _config_args(p)
@@ -88,25 +95,111 @@ def _load(args: argparse.Namespace) -> HandoverConfig:
 
 def cmd_run(args: argparse.Namespace) -> ExitCode:
     from handover.app import run_handover
-    from handover.records import default_run_dir
 
-    if args.dry_run or args.recording:
-        raise NotAvailableError("'handover run --dry-run --recording' is not available yet: replaying recordings "
-                                "comes with the real-camera perception; 'handover run' alone runs the scripted cell")
     cfg = _load(args)
+    if args.dry_run != bool(args.recording):
+        raise InputError("--dry-run and --recording PATH go together")
+    if args.dry_run:
+        from handover.dryrun import dry_run_config
+
+        cfg = dry_run_config(cfg, args.recording)
     if args.trials is not None:
         if args.trials < 1:
             raise ConfigError(f"--trials {args.trials}: must be at least 1")
         cfg = cfg.model_copy(update={"run": cfg.run.model_copy(update={"trials": args.trials})})
-    out_dir = Path(args.out) if args.out else default_run_dir(cfg.run.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _run_folder(args, cfg)
     handler = add_file_log(out_dir / "run.log")
     try:
-        code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run")
+        code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run", dry_run=args.dry_run)
     finally:
         logging.getLogger().removeHandler(handler)
         handler.close()
     _print_summary(records.out_dir)
+    return code
+
+
+def _run_folder(args: argparse.Namespace, cfg: HandoverConfig) -> Path:
+    from handover.records import default_run_dir
+
+    out_dir = Path(args.out) if args.out else default_run_dir(cfg.run.out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out_dir}: cannot create the run folder ({exc.strerror})") from None
+    return out_dir
+
+
+def cmd_sim(args: argparse.Namespace) -> ExitCode:
+    from handover.records import RunRecords
+    from handover.report import write_plots, write_report
+    from handover.simrun import TrialSpec, run_trials, validate_object
+
+    cfg = _load(args)
+    validate_object(args.object)
+    trials = cfg.run.trials if args.trials is None else args.trials
+    if trials < 1:
+        raise ConfigError(f"--trials {trials}: must be at least 1")
+    seed = cfg.run.seed if args.seed is None else args.seed
+    sc = cfg.sim
+    spec = TrialSpec(object=args.object or sc.object, filled=args.filled or sc.filled,
+                     location=args.location if args.location is not None else (
+                         None if sc.location is None else sc.location + 1),
+                     style=args.style or sc.style)
+    out_dir = _run_folder(args, cfg)
+    handler = add_file_log(out_dir / "run.log")
+    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or "sim")
+    try:
+        code = run_trials(cfg, records, iter([(spec, seed)]), trials_each=trials,
+                          video_dir=out_dir if args.video else None)
+    finally:
+        records.close()
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    write_plots(out_dir)
+    write_report(out_dir, title="Simulated handovers")
+    _print_summary(out_dir)
+    return code
+
+
+def _choices(text: str | None, allowed: tuple[str, ...], flag: str) -> tuple[str, ...]:
+    if not text:
+        return allowed
+    items = tuple(t.strip() for t in text.split(",") if t.strip())
+    bad = [t for t in items if t not in allowed]
+    if bad or not items:
+        raise InputError(f"{flag} {text!r}: each must be one of {', '.join(allowed)}")
+    return items
+
+
+def cmd_bench(args: argparse.Namespace) -> ExitCode:
+    from handover.records import RunRecords
+    from handover.report import write_plots, write_report
+    from handover.simrun import BENCH_STYLES, CONTAINERS, HOUSEHOLD, protocol, run_trials
+
+    cfg = _load(args)
+    if args.trials_per_config < 1:
+        raise ConfigError(f"--trials-per-config {args.trials_per_config}: must be at least 1")
+    objects = _choices(args.objects, CONTAINERS + HOUSEHOLD, "--objects")
+    locations = tuple(int(x) for x in _choices(args.locations, ("1", "2", "3"), "--locations"))
+    styles = _choices(args.styles, BENCH_STYLES + ("never", "withdraw"), "--styles") if args.styles else BENCH_STYLES
+    fillings = _choices(args.fillings, ("empty", "filled"), "--fillings")
+    specs = [s for s in protocol(objects, styles, locations) if ("filled" if s.filled else "empty") in fillings]
+    seed = cfg.run.seed if args.seed is None else args.seed
+    out_dir = _run_folder(args, cfg)
+    handler = add_file_log(out_dir / "run.log")
+    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or "bench")
+    log.info("benchmark: %d configurations x %d trials", len(specs), args.trials_per_config)
+    try:
+        code = run_trials(cfg, records, iter([(s, seed + 1000 * i) for i, s in enumerate(specs)]),
+                          trials_each=args.trials_per_config)
+    finally:
+        records.close()
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    write_plots(out_dir)
+    report = write_report(out_dir, title="Simulated benchmark")
+    _print_summary(out_dir)
+    print(f"report: {report}")
     return code
 
 
@@ -120,6 +213,18 @@ def _print_summary(out_dir: Path) -> None:
         why = f" ({t['failure']})" if t.get("failure") else ""
         print(f"trial {t['trial']}: {t['outcome']}{why}; time {time_s}; delivery error {d}; {scores}")
     print(f"run folder: {out_dir}")
+
+
+def cmd_record(args: argparse.Namespace) -> ExitCode:
+    from perception.cameras.recording import record
+
+    cfg = _load(args)
+    if args.seconds is not None and args.seconds <= 0:
+        raise InputError(f"--seconds {args.seconds}: must be positive")
+    summary = record(cfg, Path(args.out), seconds=args.seconds)
+    print(f"recorded {summary.frames} stereo frames in {summary.seconds:.1f} s to {summary.out_dir} "
+          f"({summary.unmatched} unmatched frames; stopped by {summary.stopped_by})")
+    return ExitCode.OK
 
 
 def cmd_doctor(args: argparse.Namespace) -> ExitCode:

@@ -19,6 +19,7 @@ from pydantic import Field, ValidationError, model_validator
 from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig
 from handover.configbase import Section
 from perception.config import CamerasConfig, PerceptionConfig
+from sim.config import SimConfig
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,8 @@ class TaskConfig(Section):
     approach_timeout_s: float = Field(default=15.0, gt=0, le=600)
     grasp_timeout_s: float = Field(default=8.0, gt=0, le=600)
     move_timeout_s: float = Field(default=15.0, gt=0, le=600)
+    # A whole trial (from waiting for the object to the release) may take at most this long.
+    trial_timeout_s: float = Field(default=60.0, gt=0, le=3600)
     # Where the object is put down (TCP pose, UR pose vector, base frame). With
     # keep_grasp_orientation only its position is used, so a container stays as upright as it was held.
     delivery_pose: PoseVec = Field(default=[0.10, -0.50, 0.20, 0.0, 3.1416, 0.0], min_length=6, max_length=6)
@@ -113,6 +116,7 @@ class HandoverConfig(Section):
     control: ControlConfig = ControlConfig()
     safety: SafetyConfig = SafetyConfig()
     scripted: ScriptedConfig = ScriptedConfig()
+    sim: SimConfig = SimConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> "HandoverConfig":

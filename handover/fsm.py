@@ -317,6 +317,10 @@ class HandoverTask:
         if arm.safety is not SafetyStatus.NORMAL and self.state not in ("stopped", "done"):
             await self.safety_stop(reason=f"robot reports {arm.safety.value}")
             return
+        if self.state in ACTIVE_STATES and now - self._trial_start_s > self.cfg.trial_timeout_s:
+            await self.abort(reason=f"the trial took longer than {self.cfg.trial_timeout_s:.0f} s",
+                             outcome="dropped" if self.outcome.grasped else "aborted")
+            return
         handler = getattr(self, f"_step_{self.state}", None)
         if handler is not None:
             await handler(now, arm)

@@ -72,3 +72,9 @@ class Latest(Generic[T]):
     @property
     def closed(self) -> bool:
         return self._closed
+
+    @property
+    def seq(self) -> int:
+        """The sequence number of the newest value (0 before the first)."""
+        with self._cond:
+            return self._seq

@@ -53,6 +53,8 @@ class PerceptionWorker:
         self.error: BaseException | None = None
         self.latencies_s: list[float] = []
         self.processed = 0
+        self.taken_seq = 0  # the newest frame taken for processing (the lossless hand-off waits on it)
+        self.taken_count = 0
         self._thread = threading.Thread(target=self._run, name="perception", daemon=True)
 
     def start(self) -> None:
@@ -68,6 +70,8 @@ class PerceptionWorker:
                         return
                     continue
                 seq = item.seq
+                self.taken_seq = seq
+                self.taken_count += 1
                 t0 = self._clock()
                 target = self.perceiver.process(item.value, self._tcp_pose())
                 self.latencies_s.append(self._clock() - t0)

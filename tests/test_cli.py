@@ -36,11 +36,16 @@ def test_bad_set_is_exit_2() -> None:
     assert r.returncode == 2 and "robot.type = 'ur6'" in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("args", [["sim"], ["bench"], ["record", "--out", "x"],
-                                  ["run", "--dry-run", "--recording", "x"]])
-def test_later_capabilities_say_so_and_exit_2(args: list[str]) -> None:
+@pytest.mark.parametrize("args,match", [
+    (["sim", "--object", "teapot"], "--object 'teapot': not one of"),
+    (["bench", "--locations", "4"], "--locations '4'"),
+    (["bench", "--trials-per-config", "0"], "must be at least 1"),
+    (["run", "--dry-run"], "--dry-run and --recording PATH go together"),
+    (["record", "--out", "x", "--seconds", "-1"], "--seconds -1.0: must be positive"),
+])
+def test_bad_arguments_are_exit_2(args: list[str], match: str) -> None:
     r = cli(*args)
-    assert r.returncode == 2 and "not available yet" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr
 
 
 def test_fsm_diagram() -> None:

@@ -219,3 +219,11 @@ def test_mermaid_diagram_lists_every_state() -> None:
     assert text.startswith("stateDiagram-v2")
     for s in STATES:
         assert s in text
+
+
+async def test_trial_time_limit_aborts(tmp_path: Path) -> None:
+    def sway(t: float, i: int):  # never stable: the standoff waits for ever
+        return side_grasp_target(OBJECT_P + np.array([0, 0.05 * np.sin(2 * np.pi * 2 * t), 0]), t_s=time.monotonic(),
+                                 frame_index=i)
+    out, path, *_ = await run(tmp_path, sway, trial_timeout_s=1.5)
+    assert out.outcome == "aborted" and "longer than 2 s" in out.failure
