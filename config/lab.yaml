@@ -200,3 +200,37 @@ safety:
   hand_brake_decel_mps2: 1.0     # outside the zone, be able to brake to the zone's speed at this (m/s^2)
   tracking_error_m: 0.15         # measured TCP this far from the command ... (m)
   tracking_error_time_s: 0.5     # ... for this long: the arm is not following, hold (s)
+
+calibration:                     # calibrate-handeye
+  board:
+    type: charuco                # charuco | chessboard
+    squares_x: 5                 # squares across (count)
+    squares_y: 7                 # squares down (count)
+    square_m: 0.04               # square side as printed (m; measure it)
+    marker_m: 0.03               # ArUco marker side (m)
+    dictionary: DICT_4X4_50      # OpenCV dictionary name
+    legacy_pattern: false        # boards made with OpenCV < 4.6 (bool)
+  move_speed_mps: 0.05           # --auto: moveL speed (m/s)
+  move_accel_mps2: 0.2           # --auto: moveL acceleration (m/s^2)
+  settle_s: 0.8                  # wait after each move before the sample (s)
+  auto_poses: 20                 # --auto: poses visited (count, at least 15)
+  rotation_deg: 25.0             # --auto: largest tilt about each tool axis (deg)
+  translation_m: 0.1             # --auto: largest shift (m)
+  max_joint_step_rad: 1.2        # --auto: refuse a pose that turns a joint more than this (rad)
+  still_position_mm: 1.0         # a sample needs the arm still within this (mm) ...
+  still_rotation_deg: 0.2        # ... and this (deg)
+  min_corners: 8                 # images with fewer board corners are dropped (count)
+  min_samples: 5                 # fewer usable samples: no solve (count)
+  outlier_position_mm: 5.0       # a sample off by more than this is an outlier (mm)
+  outlier_rotation_deg: 2.0      # ... or this (deg)
+  outlier_reprojection_px: 2.0   # ... or this (px)
+  outlier_median_factor: 3.0     # ... and this many times the median residual (x)
+  max_outlier_fraction: 0.3      # more outliers than this fraction: the solve fails (-)
+  min_axis_spread_deg: 1.0       # rotations must spread at least this about two axes (deg)
+  warn_axis_spread_deg: 5.0      # warn below this spread (deg)
+  warn_span_deg: 20.0            # warn when the rotations span less than this (deg)
+  check_position_mm: 3.0         # check: pass within this (mm) ...
+  check_rotation_deg: 0.5        # ... this (deg) ...
+  check_reprojection_px: 3.0     # ... and this (px)
+  crosscheck_mm: 5.0             # two cameras must agree on the board within this (mm)
+  max_age_days: 30.0             # doctor warns about older calibration files (days)

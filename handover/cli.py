@@ -234,7 +234,8 @@ def cmd_doctor(args: argparse.Namespace) -> ExitCode:
     rows = run_doctor(cfg)
     width = max(len(r.name) for r in rows)
     for r in rows:
-        print(f"{'ok  ' if r.ok else 'FAIL'}  {r.name:<{width}}  {r.detail}")
+        status = "FAIL" if not r.ok else ("warn" if getattr(r, "warn", False) else "ok  ")
+        print(f"{status}  {r.name:<{width}}  {r.detail}")
     return ExitCode.OK if all(r.ok for r in rows) else ExitCode.HARDWARE
 
 

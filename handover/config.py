@@ -16,6 +16,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import Field, ValidationError, model_validator
 
+from calibration.config import CalibrationConfig
 from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig
 from handover.configbase import Section
 from perception.config import CamerasConfig, PerceptionConfig
@@ -117,6 +118,7 @@ class HandoverConfig(Section):
     safety: SafetyConfig = SafetyConfig()
     scripted: ScriptedConfig = ScriptedConfig()
     sim: SimConfig = SimConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> "HandoverConfig":

@@ -20,6 +20,7 @@ class Check:
     name: str
     ok: bool
     detail: str
+    warn: bool = False  # passes, but the operator should look (e.g. an old calibration)
 
 
 def _camera_checks(cfg: HandoverConfig) -> list[Check]:
@@ -53,7 +54,10 @@ def _camera_checks(cfg: HandoverConfig) -> list[Check]:
             rows.append(Check(f"calibration {v.name}", False, str(exc)))
             continue
         age_d = (time.time() - Path(v.calibration).stat().st_mtime) / DAY_S
-        rows.append(Check(f"calibration {v.name}", True, f"{v.calibration}, {age_d:.0f} days old"))
+        old = age_d > cfg.calibration.max_age_days
+        hint = (f"; older than calibration.max_age_days ({cfg.calibration.max_age_days:.0f}): re-check with "
+                f"calibrate-handeye check") if old else ""
+        rows.append(Check(f"calibration {v.name}", True, f"{v.calibration}, {age_d:.0f} days old{hint}", warn=old))
     return rows
 
 

@@ -1,0 +1,364 @@
+"""The MuJoCo cell behind the system's device interfaces: robot backend, gripper and cameras.
+
+``MujocoRobotBackend`` is what ``control.servo.ServoArm`` drives each cycle (servo pose -> nearest
+IK branch -> the world's arm at the joint speed limit); ``MujocoGripper`` closes force-limited
+fingers until they stop; ``MujocoCamera`` renders RGB and the segmentation of one view at its
+frame rate and attaches the ground truth of the capture instant to each frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.world import World  # noqa: I001  (sets MUJOCO_GL before mujoco is imported)
+
+import mujoco  # noqa: E402
+
+from control.backends.base import RobotBackend, RobotSample  # noqa: E402
+from control.config import GripperConfig  # noqa: E402
+from control.errors import HardwareError  # noqa: E402
+from control.interface import Gripper, GripResult, SafetyEvent, SafetyStatus  # noqa: E402
+from control.kinematics import fk, ik_nearest  # noqa: E402
+from control.timing import PeriodicSleeper  # noqa: E402
+from handover.types import CameraCalibration, CameraFrame, Mat4  # noqa: E402
+from perception.cameras.base import Camera  # noqa: E402
+
+logger = logging.getLogger(__name__)
+
+# ----------------------------------------------------------------------------------- the arm
+
+
+class MujocoRobotBackend(RobotBackend):
+    """The MuJoCo UR5 at a fixed servo rate on the wall clock; kinematic joints, real contacts."""
+
+    def __init__(self, world: World, *, model: str = "ur5", tcp_offset_m: float = 0.174, rate_hz: float = 125.0,
+                 clock: Callable[[], float] = time.monotonic, spin_s: float = 0.0005) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        self.world = world
+        self.model = model
+        self.tcp_offset_m = tcp_offset_m
+        self.period_s = 1.0 / rate_hz
+        self.name = f"MujocoRobotBackend({model}, {rate_hz:g} Hz)"
+        self._clock = clock
+        self._sleeper = PeriodicSleeper(self.period_s, clock=clock, spin_s=spin_s)
+        self._connected = False
+        self._lost = False
+        self._safety = SafetyStatus.NORMAL
+        self._safety_detail = ""
+        self._events: list[SafetyEvent] = []
+        self._unreachable = False
+
+    # -- simulated controller events (fault injection, as the kinematic backend) -------------
+    def trigger_safety(self, status: SafetyStatus, detail: str = "") -> None:
+        """Report a safety stop from the next cycle on; ``NORMAL`` clears it."""
+        self._safety = status
+        self._safety_detail = detail or (
+            "" if status is SafetyStatus.NORMAL else f"The simulated controller reports {status.value}.")
+        if status is not SafetyStatus.NORMAL:
+            self.world.set_arm_target(self.world.arm_joints())  # a stopped arm stands still
+
+    def drop_connection(self) -> None:
+        """Make the next read fail as a lost link would."""
+        self._lost = True
+
+    # -- RobotBackend -------------------------------------------------------------------------
+    def connect(self) -> None:
+        self.world.start()
+        self._connected = True
+        self._lost = False
+        logger.info("%s connected (MuJoCo)", self.name)
+
+    def read(self) -> RobotSample:
+        if self._lost or not self._connected:
+            raise HardwareError("The simulated robot link was dropped: restart the run.")
+        q = self.world.arm_joints()
+        return RobotSample(T_base_tcp=fk(q, self.model, self.tcp_offset_m), joints_rad=q, safety=self._safety,
+                           safety_detail=self._safety_detail)
+
+    def servo(self, T_base_tcp: Mat4) -> bool:
+        if self._safety is not SafetyStatus.NORMAL or self._lost:
+            return False
+        q_now = self.world.arm_joints()
+        q_goal = ik_nearest(T_base_tcp, q_now, self.model, self.tcp_offset_m)
+        if q_goal is None:
+            if not self._unreachable:
+                self._events.append(SafetyEvent(
+                    t_s=self._clock(), kind="unreachable",
+                    detail="servo target out of reach; the simulated arm keeps its last pose",
+                    data={"x": float(T_base_tcp[0, 3]), "y": float(T_base_tcp[1, 3]), "z": float(T_base_tcp[2, 3])}))
+            self._unreachable = True
+            self.world.set_arm_target(q_now)
+            return True
+        self._unreachable = False
+        self.world.set_arm_target(q_goal)
+        return True
+
+    def servo_stop(self) -> bool:
+        self.world.set_arm_target(self.world.arm_joints())
+        return True
+
+    def begin_cycle(self) -> None:
+        pass
+
+    def end_cycle(self) -> None:
+        self._sleeper.wait()
+
+    def recover(self) -> None:
+        if self._safety is not SafetyStatus.NORMAL:
+            raise HardwareError(self._safety_detail or "The simulated controller is still stopped.")
+
+    def drain_events(self) -> list[SafetyEvent]:
+        out, self._events = self._events, []
+        return out
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+
+# ----------------------------------------------------------------------------------- the gripper
+
+# The fingers count as stopped below this speed (m/s) ...
+FINGER_STILL_MPS = 0.003
+# ... for this long (s); the status is polled this often (s).
+FINGER_STILL_S = 0.04
+GRIPPER_POLL_S = 0.005
+
+
+class MujocoGripper(Gripper):
+    """The 2F-85 of the MuJoCo cell: moves block until the fingers stop (on an object or at the end)."""
+
+    def __init__(self, world: World, cfg: GripperConfig, *, detect_force_n: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+        self.world = world
+        self.cfg = cfg
+        self.name = "MujocoGripper"
+        self.detect_force_n = detect_force_n
+        self._clock = clock
+        self._sleep = sleep
+        self._active = False
+        self._lock = threading.Lock()
+
+    def activate(self) -> None:
+        self.world.start()
+        self._active = True
+
+    def width_m(self) -> float:
+        return self.world.gripper_motion()[0]
+
+    def _move(self, close: bool) -> GripResult:
+        if not self._active:
+            raise HardwareError("The simulated gripper was asked to move before activate(): activate it first.")
+        if not self.world.running:
+            raise HardwareError("The MuJoCo world is not running: the gripper cannot move.")
+        with self._lock:
+            self.world.command_gripper(close)
+            t0 = self._clock()
+            sim0 = self.world.gripper_motion()[3]
+            still_since: float | None = None
+            while True:
+                self._sleep(GRIPPER_POLL_S)
+                # Stillness is judged on sim time: a world thread starved of CPU for a moment
+                # must not look like fingers that stopped.
+                width, speed, ramping, sim_t = self.world.gripper_motion()
+                if speed < FINGER_STILL_MPS and sim_t - sim0 > 2 * FINGER_STILL_S:
+                    still_since = sim_t if still_since is None else still_since
+                else:
+                    still_since = None
+                stalled = still_since is not None and sim_t - still_since >= FINGER_STILL_S
+                if stalled and (not ramping or close):
+                    break
+                if self._clock() - t0 > self.cfg.timeout_s:
+                    raise HardwareError(f"The simulated gripper did not stop within gripper.timeout_s "
+                                        f"({self.cfg.timeout_s} s): check the MuJoCo world is running.")
+            grip = self.world.grip_state()
+        detected = bool(close and grip.touch_l and grip.touch_r and grip.min_force_n >= self.detect_force_n)
+        logger.debug("MuJoCo gripper at %.4f m, object %s (%.1f / %.1f N)", grip.width_m, detected, grip.force_l_n,
+                     grip.force_r_n)
+        return GripResult(object_detected=detected, width_m=grip.width_m)
+
+    def open(self) -> GripResult:
+        return self._move(close=False)
+
+    def grasp(self) -> GripResult:
+        return self._move(close=True)
+
+    def close(self) -> None:
+        self._active = False
+
+
+# ----------------------------------------------------------------------------------- the cameras
+
+
+class SegmentationRenderer:
+    """Offscreen RGB and segmentation of one MuJoCo camera from one scene copy.
+
+    ``capture`` copies the scene (``mjv_updateScene``) and the ground truth under the world lock;
+    ``render`` draws RGB and the per-geom id colours from that copy outside the lock. The GL context
+    is made in the calling thread and must be used and freed from it.
+    """
+
+    def __init__(self, world: World, calibration: CameraCalibration, *, rgb: bool = True) -> None:
+        self.world = world
+        self.calibration = calibration
+        self.rgb = rgb
+        m = world.model
+        self.width, self.height = calibration.width, calibration.height
+        self._cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, calibration.name)
+        if self._cam_id < 0:
+            raise ValueError(f"the MuJoCo cell has no camera {calibration.name!r}")
+        self._gl = mujoco.GLContext(self.width, self.height)
+        self._gl.make_current()
+        self._ctx = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+        self._scene = mujoco.MjvScene(m, maxgeom=500)
+        self._opt = mujoco.MjvOption()
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._cam.fixedcamid = self._cam_id
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        self._buf = np.empty((self.height, self.width, 3), np.uint8)
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
+            self._scene.flags[flag] = 0
+        self._lut_size = 1024
+        self._closed = False
+
+    def capture(self):  # -> sim.world.Truth
+        with self.world.lock:
+            mujoco.mjv_updateScene(self.world.model, self.world.data, self._opt, None, self._cam,
+                                   mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
+            return self.world.truth_locked()
+
+    def render(self) -> tuple[NDArray[np.uint8] | None, NDArray[np.uint8]]:
+        """(RGB image or None, labels HxW: 0 background, 1 hand, 2 object) of the last capture."""
+        self._gl.make_current()
+        rgb = None
+        if self.rgb:
+            mujoco.mjr_render(self._rect, self._scene, self._ctx)
+            mujoco.mjr_readPixels(self._buf, None, self._rect, self._ctx)
+            rgb = np.ascontiguousarray(self._buf[::-1])
+        seg, idc = mujoco.mjtRndFlag.mjRND_SEGMENT, mujoco.mjtRndFlag.mjRND_IDCOLOR
+        self._scene.flags[seg] = 1
+        self._scene.flags[idc] = 1
+        try:
+            mujoco.mjr_render(self._rect, self._scene, self._ctx)
+            mujoco.mjr_readPixels(self._buf, None, self._rect, self._ctx)
+        finally:
+            self._scene.flags[seg] = 0
+            self._scene.flags[idc] = 0
+        # Each drawn geom's colour encodes its segid + 1 (24 bits); map segid -> our label.
+        lut = np.zeros(self._lut_size, np.uint8)
+        label = self.world.geom_label
+        geom_t = int(mujoco.mjtObj.mjOBJ_GEOM)
+        for i in range(self._scene.ngeom):
+            g = self._scene.geoms[i]
+            if g.objtype == geom_t and 0 <= g.objid < label.size and g.segid + 1 < self._lut_size:
+                lut[g.segid + 1] = label[g.objid]
+        b = self._buf
+        code = b[..., 0].astype(np.int32) | (b[..., 1].astype(np.int32) << 8)
+        np.minimum(code, self._lut_size - 1, out=code)
+        labels = lut[code][::-1]
+        return rgb, np.ascontiguousarray(labels)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._gl.make_current()
+            self._ctx.free()
+            self._gl.free()
+        except Exception:  # a context made in another (ended) thread: leave it to the process exit
+            logger.debug("freeing the GL context of %s failed", self.calibration.name, exc_info=True)
+
+
+def _box_of(mask: NDArray[np.bool_], min_pixels: int) -> tuple[float, float, float, float] | None:
+    if int(mask.sum()) < min_pixels:
+        return None
+    ys = np.flatnonzero(mask.any(axis=1))
+    xs = np.flatnonzero(mask.any(axis=0))
+    return (float(xs[0]), float(ys[0]), float(xs[-1] + 1), float(ys[-1] + 1))
+
+
+class MujocoCamera(Camera):
+    """One view of the MuJoCo cell at ``fps`` on the wall clock, with ground truth in ``frame.truth``.
+
+    ``truth`` holds: ``hand_mask``, ``object_mask`` (bool HxW, visible pixels), ``hand_box``,
+    ``object_box`` ((x0, y0, x1, y1) px, x1/y1 exclusive, or None below ``mask_min_pixels``),
+    ``T_base_wrist`` (4x4), ``T_base_object`` (4x4, at the object's base centre),
+    ``object_centre_base`` (3,), ``t_sim_s``.
+    """
+
+    def __init__(self, world: World, calibration: CameraCalibration, fps: float, *, render_rgb: bool = True,
+                 mask_min_pixels: int = 30, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(calibration)
+        if fps <= 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        self.world = world
+        self.fps = fps
+        self._period_s = 1.0 / fps
+        self._clock = clock
+        self._render_rgb = render_rgb
+        self._min_px = mask_min_pixels
+        self._renderer: SegmentationRenderer | None = None
+        self._next_s = 0.0
+        self._index = 0
+        self._grey = np.full((calibration.height, calibration.width, 3), 127, np.uint8)
+        self.render_s: list[float] = []
+
+    def open(self) -> None:
+        self.world.start()
+        self._next_s = self._clock()
+
+    def grab(self) -> CameraFrame:
+        """Capture and render now (no pacing). The renderer lives in the calling thread."""
+        if self._renderer is None:
+            self._renderer = SegmentationRenderer(self.world, self.calibration, rgb=self._render_rgb)
+        truth = self._renderer.capture()
+        t0 = time.perf_counter()
+        rgb, labels = self._renderer.render()
+        self.render_s.append(time.perf_counter() - t0)
+        if len(self.render_s) > 1000:
+            del self.render_s[:500]
+        hand = labels == 1
+        obj = labels == 2
+        if not truth.hand_visible:
+            hand[:] = False
+            obj[:] = False
+        info = {
+            "hand_mask": hand, "object_mask": obj,
+            "hand_box": _box_of(hand, self._min_px), "object_box": _box_of(obj, self._min_px),
+            "T_base_wrist": truth.T_base_wrist, "T_base_object": truth.T_base_object,
+            "object_centre_base": truth.object_centre_base, "t_sim_s": truth.t_sim_s,
+        }
+        frame = CameraFrame(camera=self.name, index=self._index, t_s=truth.t_s,
+                            image=rgb if rgb is not None else self._grey, truth=info)
+        self._index += 1
+        return frame
+
+    def read(self, timeout_s: float) -> CameraFrame:
+        delay = self._next_s - self._clock()
+        if delay > timeout_s:
+            raise TimeoutError(f"{self!r}: no frame within {timeout_s} s")
+        if delay > 0:
+            time.sleep(delay)
+        self._next_s += self._period_s
+        now = self._clock()
+        if self._next_s < now - self._period_s:  # rendering fell behind: drop the missed slots
+            self._next_s = now + self._period_s
+        return self.grab()
+
+    def close(self) -> None:
+        r, self._renderer = self._renderer, None
+        if r is not None:
+            r.close()
+
+    def mean_render_ms(self) -> float:
+        return float(np.mean(self.render_s) * 1e3) if self.render_s else math.nan

@@ -1,0 +1,98 @@
+"""Build the MuJoCo cell's devices for ``handover.app.Cell`` (``handover sim``, ``handover bench``)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim.world import World  # noqa: I001  (first: sets MUJOCO_GL before mujoco is imported)
+
+from control.factory import SIM_DEFAULT_RATE_HZ
+from control.servo import ServoArm
+from sim.backends import MujocoCamera, MujocoGripper, MujocoRobotBackend
+from sim.cell import default_calibration
+from sim.config import SimConfig
+from sim.observer import GroundTruthObserver
+from sim.scene import SimScene
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SimCell:
+    """The pieces of one simulated cell. ``close()`` stops the world thread (after the runtime's
+    own shutdown has closed the arm, cameras and gripper); it is idempotent."""
+
+    world: World
+    arm: ServoArm
+    backend: MujocoRobotBackend
+    gripper: MujocoGripper
+    cameras: list[MujocoCamera]
+    observer: GroundTruthObserver
+    scene: SimScene
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def close(self) -> None:
+        self.world.stop()
+
+    def stats(self) -> dict[str, Any]:
+        """The world's real-time statistics and the cameras' mean render time (ms)."""
+        out: dict[str, Any] = dict(self.world.realtime_stats())
+        out["render_ms"] = {c.name: c.mean_render_ms() for c in self.cameras}
+        return out
+
+
+def sim_config_of(cfg: Any) -> SimConfig:
+    """The ``sim`` section of a root config, or the defaults where the root has none (yet)."""
+    sc = getattr(cfg, "sim", None)
+    return sc if isinstance(sc, SimConfig) else SimConfig()
+
+
+def build_sim_cell(cfg: Any, *, object_name: str | None = None, filled: bool | None = None,
+                   location: int | None = None, style: str | None = None, seed: int | None = None,
+                   clock: Callable[[], float] = time.monotonic) -> SimCell:
+    """The MuJoCo cell for ``cfg`` (a ``HandoverConfig``); keyword arguments override ``cfg.sim``.
+
+    ``seed`` defaults to ``cfg.run.seed``; trial ``i`` (``scene.begin_trial(i)``) uses ``seed + i``.
+    Nothing runs yet: the world thread starts with the first of ``arm.start()``,
+    ``gripper.activate()`` or ``camera.open()``. Call ``close()`` at the end.
+    """
+    sc = sim_config_of(cfg)
+    object_name = sc.object if object_name is None else object_name
+    filled = sc.filled if filled is None else filled
+    location = sc.location if location is None else location
+    style = sc.style if style is None else style
+    seed = cfg.run.seed if seed is None else seed
+    robot = cfg.robot
+    calibs = [default_calibration(v.name, v.width, v.height) for v in cfg.cameras.views]
+    for v in cfg.cameras.views:
+        if v.calibration:
+            log.warning("camera %s: calibration file %s ignored in the MuJoCo cell (built-in poses)", v.name,
+                        v.calibration)
+    world = World(sc, calibrations=calibs, object_name=object_name, filled=filled, robot_model=robot.model,
+                  tcp_offset_m=robot.tcp_offset_m, start_joints_rad=robot.sim_start_joints_rad,
+                  max_joint_speed_rps=robot.sim_max_joint_speed_rps, stroke_m=cfg.gripper.stroke_m,
+                  stroke_time_s=cfg.gripper.sim_stroke_time_s, delivery_xy_m=cfg.task.delivery_pose[:2],
+                  clock=clock, style=style, location=location, seed=seed)
+    if robot.rate_hz:
+        rate = robot.rate_hz
+    elif robot.controller == "e_series":
+        rate = 500.0
+    elif robot.controller == "cb3":
+        rate = 125.0
+    else:
+        rate = SIM_DEFAULT_RATE_HZ[robot.model]
+    backend = MujocoRobotBackend(world, model=robot.model, tcp_offset_m=robot.tcp_offset_m, rate_hz=rate, clock=clock,
+                                 spin_s=cfg.control.spin_s)
+    arm = ServoArm(backend, cfg.control, cfg.safety, clock=clock, servo_reject_limit=robot.servo_reject_limit)
+    gripper = MujocoGripper(world, cfg.gripper, detect_force_n=sc.grasp_detect_force_n, clock=clock)
+    cameras = [MujocoCamera(world, c, sc.camera_fps or v.fps, render_rgb=sc.render_rgb,
+                            mask_min_pixels=sc.mask_min_pixels, clock=clock)
+               for c, v in zip(calibs, cfg.cameras.views)]
+    observer = GroundTruthObserver(cfg.perception.triangulation.max_reprojection_px)
+    scene = SimScene(world, seed=seed, object_name=object_name, filled=filled, location=location, style=style)
+    return SimCell(world=world, arm=arm, backend=backend, gripper=gripper, cameras=cameras, observer=observer,
+                   scene=scene)

@@ -1,0 +1,190 @@
+"""The MuJoCo cell behind the device interfaces: cameras, gripper, robot backend, observer, scene."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from sim.backends import MujocoCamera, MujocoGripper, MujocoRobotBackend  # noqa: I001
+
+from control.config import GripperConfig
+from control.kinematics import fk
+from handover.config import HandoverConfig
+from handover.geometry import translate_along_z
+from handover.types import StereoFrame
+from sim.build import build_sim_cell
+from sim.observer import GroundTruthObserver
+from sim.scene import SimScene
+from tests.sim.conftest import arrive, grasp_pose, ik_home_branch, make_world
+
+
+def _wait(pred, timeout_s: float) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+@pytest.fixture(scope="module")
+def zone_frames():
+    """Both views at 640x480 with the person holding the cup in the handover zone."""
+    w = make_world(size=(640, 480))
+    arrive(w)
+    cams = [MujocoCamera(w, c, fps=10.0) for c in w.calibrations]
+    frames = [cam.grab() for cam in cams]
+    yield w, cams, frames
+    for cam in cams:
+        cam.close()
+
+
+def test_cameras_render_at_the_configured_size_with_masks(zone_frames):
+    w, cams, frames = zone_frames
+    for cam, f in zip(cams, frames):
+        assert f.image.shape == (480, 640, 3) and f.image.dtype == np.uint8
+        tr = f.truth
+        assert tr["hand_mask"].shape == (480, 640) and tr["hand_mask"].dtype == bool
+        assert tr["hand_mask"].sum() > 200 and tr["object_mask"].sum() > 200
+        assert not np.any(tr["hand_mask"] & tr["object_mask"])
+        x0, y0, x1, y1 = tr["object_box"]
+        ys, xs = np.nonzero(tr["object_mask"])
+        assert (x0, y0, x1, y1) == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+        assert tr["hand_box"] is not None
+        np.testing.assert_allclose(tr["T_base_wrist"], w.truth().T_base_wrist, atol=1e-9)
+        # The true object centre, projected with the calibration the rest of the system uses.
+        p = cam.calibration.projection() @ np.r_[tr["object_centre_base"], 1.0]
+        u, v = p[:2] / p[2]
+        assert tr["object_mask"][int(round(v)), int(round(u))]
+        assert f.image[tr["object_mask"]].mean() > 150  # the white cup is drawn where its mask is
+
+
+def test_ground_truth_observer(zone_frames):
+    w, cams, frames = zone_frames
+    stereo = StereoFrame(index=0, t_s=float(np.mean([f.t_s for f in frames])), frames=tuple(frames),
+                         calibrations=tuple(c.calibration for c in cams))
+    obs = GroundTruthObserver(5.0).observe(stereo)
+    assert obs.valid and len(obs.views) == 2 and all(v.has_pair for v in obs.views)
+    np.testing.assert_allclose(obs.object_centroid_base, w.truth().object_centre_base, atol=1e-6)
+    assert obs.T_base_wrist is not None and len(obs.reprojection_px) == 2
+    assert max(obs.reprojection_px) < 5.0
+
+
+def test_camera_sees_nothing_of_a_person_who_never_comes():
+    w = make_world(style="never")
+    w.step(1000)
+    cam = MujocoCamera(w, w.calibrations[0], fps=10.0)
+    try:
+        f = cam.grab()
+    finally:
+        cam.close()
+    assert f.truth["hand_box"] is None and f.truth["object_box"] is None
+    assert not f.truth["object_mask"].any()
+
+
+def test_camera_read_paces_to_its_fps():
+    w = make_world()
+    cam = MujocoCamera(w, w.calibrations[0], fps=20.0, render_rgb=False)
+    cam.open()
+    try:
+        stamps = [cam.read(1.0).t_s for _ in range(5)]
+    finally:
+        cam.close()
+        w.stop()
+    assert np.mean(np.diff(stamps)) == pytest.approx(0.05, abs=0.015)
+
+
+def test_gripper_grasp_release_and_delivery():
+    """Close on the held cup: detected at its width; the person lets go; carry, put down, score."""
+    w = make_world()
+    arrive(w)
+    scene = SimScene(w, seed=0, object_name="small_white_cup", filled=False, location=1, style="hold")
+    T = grasp_pose(w)
+    w.set_arm_joints(ik_home_branch(T))
+    gripper = MujocoGripper(w, GripperConfig())
+    gripper.activate()  # starts the world thread
+    try:
+        res = gripper.grasp()
+        assert res.object_detected
+        assert res.width_m == pytest.approx(0.07, abs=0.002)
+        assert _wait(lambda: w.released, 1.0), "the person did not let go"
+        clearance = w.min_clearance_m
+        assert 0.0 < clearance < 0.2
+        # Back off along the approach and up, while the hand withdraws.
+        T_back = translate_along_z(T, -0.12)
+        T_back[2, 3] += 0.05
+        w.set_arm_target(ik_home_branch(T_back))
+        # Sim time, not wall time: under load the world thread may skip ahead of a lagging clock.
+        t_rel = w.person.t_release
+        assert _wait(lambda: w.trial_time() > t_rel + 1.2, 10.0)  # the hand has withdrawn
+        # Carry it over the delivery target, 1 cm above the table, and open.
+        T_put = T.copy()
+        T_put[:3, 3] = [w.delivery_xy_m[0], w.delivery_xy_m[1], T[2, 3] - w.truth().T_base_object[2, 3] + 0.01]
+        q_put = ik_home_branch(T_put)
+        w.set_arm_target(q_put)
+        assert _wait(lambda: np.abs(w.arm_joints() - q_put).max() < 1e-6, 10.0)
+        assert w.grip_state().touch_l  # still held after the move
+        gripper.open()
+        w.set_arm_target(ik_home_branch(translate_along_z(T_put, -0.1)))
+        t_open = w.trial_time()
+        assert _wait(lambda: w.trial_time() > t_open + 0.5, 10.0)  # the cup settles
+    finally:
+        w.stop()
+    m = scene.trial_metrics()
+    assert m.d_mm is not None and m.d_mm < 20.0
+    assert m.upright is True and m.hand_contacts == 0
+    assert m.min_hand_clearance_m == pytest.approx(clearance)  # measured before the release only
+
+
+def test_gripper_reports_nothing_when_empty():
+    w = make_world()
+    gripper = MujocoGripper(w, GripperConfig())
+    gripper.activate()
+    try:
+        res = gripper.grasp()
+        assert not res.object_detected and res.width_m < 0.002
+        assert gripper.open().width_m == pytest.approx(0.085, abs=0.001)
+    finally:
+        w.stop()
+    assert not w.released
+
+
+def test_robot_backend_servo_and_read():
+    w = make_world()
+    be = MujocoRobotBackend(w, model="ur5", tcp_offset_m=0.174, rate_hz=125.0)
+    be.connect()
+    try:
+        s = be.read()
+        np.testing.assert_allclose(s.T_base_tcp, fk(s.joints_rad, "ur5", 0.174))
+        np.testing.assert_allclose(s.T_base_tcp, w.tcp_pose(), atol=1e-9)
+        goal = s.T_base_tcp.copy()
+        goal[:3, 3] += [0.05, 0.0, -0.03]
+        for _ in range(40):
+            be.begin_cycle()
+            assert be.servo(goal)
+            be.end_cycle()
+        np.testing.assert_allclose(be.read().T_base_tcp[:3, 3], goal[:3, 3], atol=1e-4)
+        far = goal.copy()
+        far[:3, 3] = [3.0, 0.0, 0.0]
+        assert be.servo(far)
+        assert [e.kind for e in be.drain_events()] == ["unreachable"]
+    finally:
+        be.disconnect()
+        w.stop()
+
+
+def test_build_sim_cell():
+    cfg = HandoverConfig()
+    cell = build_sim_cell(cfg, object_name="bottle", filled=True, location=2, style="sway", seed=3)
+    try:
+        setup = cell.scene.begin_trial(1)
+        assert (setup.object, setup.filled, setup.location, setup.style, setup.seed) == ("bottle", True, 2, "sway", 4)
+        assert [c.name for c in cell.cameras] == ["left", "right"]
+        assert cell.cameras[0].calibration.width == cfg.cameras.views[0].width
+        assert cell.backend.period_s == pytest.approx(1 / 125.0)
+        m = cell.scene.trial_metrics()
+        assert m.d_mm is None and m.hand_contacts == 0
+    finally:
+        cell.close()
