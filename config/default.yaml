@@ -1,20 +1,24 @@
-# The embedded default: the simulated cell. `make demo` and `python -m handover run` use it.
+# The embedded default: the simulated cell (MuJoCo). `make demo` and `python -m handover run` use it.
 # Every key not given here takes its schema default; config/lab.yaml lists them all with units.
+# A lighter cell without physics or rendering: --set cameras.type=scripted --set perception.type=scripted
 run:
   trials: 1
   out_dir: runs
   seed: 0
 cameras:
-  type: scripted          # blank frames from two camera threads; the scene is scripted
+  type: sim               # two rendered cameras on tripods either side of the arm
   views:
-    - {name: left, width: 320, height: 240, fps: 30.0}
-    - {name: right, width: 320, height: 240, fps: 30.0}
+    - {name: left, width: 640, height: 480, fps: 30.0}
+    - {name: right, width: 640, height: 480, fps: 30.0}
 perception:
-  type: scripted          # ground truth of the scripted person, per frame
+  type: sim               # ground-truth masks and wrist pose; reconstruction and grasps are the real chain
+  reconstruction:
+    type: visual_hull
 robot:
-  type: sim               # the kinematic UR5 from its DH parameters
+  type: sim               # the UR5 from its DH parameters
   model: ur5
 gripper:
   type: sim
-scripted:
-  behaviour: hold
+sim:
+  object: small_white_cup
+  style: hold

@@ -78,20 +78,22 @@ class SafetyConfig(Section):
     workspace: WorkspaceBox = WorkspaceBox()
     # Overall TCP speed cap; ISO/TS 15066 guidance for transient contact with a hand is of this order.
     max_tcp_speed_mps: float = Field(default=0.6, gt=0, le=1.5)
-    # Within this distance of the nearest hand point the speed cap falls linearly ...
-    hand_slow_zone_m: float = Field(default=0.20, ge=0, le=1.0)
-    # ... from this speed at the zone's edge ...
-    hand_slow_speed_mps: float = Field(default=0.15, gt=0, le=1.0)
+    # Within this distance of the nearest hand point the speed cap falls linearly ... (inside the
+    # 0.15 m standoff, so the arm reaches the standoff at full speed and slows for the grasp)
+    hand_slow_zone_m: float = Field(default=0.12, ge=0, le=1.0)
+    # ... from this speed at the zone's edge (ISO 10218-1's reduced speed, 250 mm/s) ...
+    hand_slow_speed_mps: float = Field(default=0.25, gt=0, le=1.0)
     # ... to zero at this distance (the gripper pad thickness plus perception noise).
-    hand_stop_m: float = Field(default=0.03, ge=0, le=0.5)
+    hand_stop_m: float = Field(default=0.02, ge=0, le=0.5)
     # A tracking setpoint older than this makes the arm decelerate to a stop (watchdog).
     setpoint_max_age_s: float = Field(default=0.3, gt=0, le=5)
     # Hand points older than this are reported stale (a safety event); the zone keeps using the
     # last known points, because a perception stall must never make the arm faster near a hand.
     hand_points_max_age_s: float = Field(default=1.0, gt=0, le=10)
     # With near_hand_ok (the grasp pose itself) the cap inside hand_stop_m stays at this creep
-    # speed instead of zero: contact with the fingers at 2 cm/s is harmless and is the point.
-    near_hand_speed_mps: float = Field(default=0.02, ge=0, le=0.2)
+    # speed instead of zero: contact with the fingers at 5 cm/s is harmless and is the point
+    # (quasi-static contact with a hand, ISO/TS 15066, is limited by force, not speed).
+    near_hand_speed_mps: float = Field(default=0.05, ge=0, le=0.2)
     # Outside the hand zone the cap is the speed that can brake to hand_slow_speed_mps at the
     # zone's edge at this deceleration: two thirds of max_accel_mps2, the rest is margin for the
     # jerk ramp and one cycle of reaction, so the arm enters the zone already slow.

@@ -243,13 +243,17 @@ class HandoverTask:
         if item.seq != self._last_seq:
             self._last_seq = item.seq
             self.records.event("perception", frame=tgt.frame_index, valid=tgt.valid, reason=tgt.reason,
-                               age_s=now - item.t_s, quality=tgt.quality)
+                               age_s=now - item.t_s, quality=tgt.quality, object_m=tgt.object_centroid_base,
+                               grasp_m=None if tgt.T_base_grasp is None else tgt.T_base_grasp[:3, 3])
             if tgt.valid:
                 self._last_valid_s = item.t_s
+            if tgt.T_base_grasp is not None:
                 self._update_speed(tgt)
         if now - item.t_s > self.cfg.target_max_age_s:
             return None, False
-        return (tgt if tgt.valid and tgt.T_base_grasp is not None else None), True
+        # A fresh grasp is acted on even when this frame failed the pair/triangulation check (it
+        # is the kept grasp on the latest wrist pose); the check drives the 10 s rule and the start.
+        return (tgt if tgt.T_base_grasp is not None and tgt.T_base_standoff is not None else None), True
 
     def _update_speed(self, tgt: HandoverTarget) -> None:
         if tgt.T_base_grasp is None:
@@ -287,9 +291,10 @@ class HandoverTask:
         self._hold_since_s = None
         if tgt.hand_points_base is not None:
             self.arm.set_hand_points(tgt.hand_points_base, tgt.t_s)
-        if tgt.object_centroid_base is not None or tgt.T_base_grasp is not None:
-            p = tgt.object_centroid_base if tgt.object_centroid_base is not None else tgt.T_base_grasp[:3, 3]
-            rng = float(np.linalg.norm(np.asarray(p)[:2]))
+        if tgt.valid and tgt.object_centroid_base is not None:
+            # Only validated (triangulated) centroids count: a kept grasp re-anchored on the wrist
+            # says nothing new about where the object is.
+            rng = float(np.linalg.norm(np.asarray(tgt.object_centroid_base)[:2]))
             self._min_object_range_m = min(self._min_object_range_m, rng)
             if rng > self._min_object_range_m + self.cfg.withdraw_m:
                 await self.abort(reason=f"object withdrawn by {rng - self._min_object_range_m:.2f} m")
@@ -327,7 +332,7 @@ class HandoverTask:
 
     async def _step_waiting_for_object(self, now: float, arm: ArmState) -> None:
         tgt, _ = self._read_target(now)
-        if tgt is not None:
+        if tgt is not None and tgt.valid:
             await self.object_seen(reason=f"hand-object pair in frame {tgt.frame_index}")
         elif now - self._last_valid_s > self.cfg.no_object_timeout_s:
             await self.abort(reason=f"no hand-object pair in every view with a valid triangulation for "
@@ -443,13 +448,15 @@ class HandoverTask:
         Raises ``HardwareError`` when it cannot get there, or when the arm reports a stop.
         """
         self._command_move(self.home_T)
+        self._start_grip("open")  # every trial starts with open fingers
         t0 = self.clock()
         while True:
             arm = self.arm.state()
             if arm.safety is not SafetyStatus.NORMAL:
                 raise HardwareError(arm.fault or f"the robot reports {arm.safety.value} before the trial; "
                                     "clear it on the teach pendant")
-            if arm.settled and self._move_T is not None and self._near(
+            self._grip_done()
+            if arm.settled and self._move_T is not None and not self.gripper_busy and self._near(
                     arm.T_base_tcp, self._move_T, self.cfg.reach_pos_tol_m, self.cfg.reach_rot_tol_rad):
                 break
             if self.clock() - t0 > self.cfg.move_timeout_s:

@@ -161,7 +161,8 @@ class HandoverTarget:
 
     ``t_s`` is the capture time of the frame it came from, so its age is ``now - t_s``.
     ``valid`` is False when the frame had no hand-object pair in every view or the triangulation
-    check failed; the grasp fields are then ``None``.
+    check failed. The grasp fields may still be set then (the kept grasps re-anchored on a fresh
+    wrist pose); they are ``None`` when there is nothing to act on.
     """
 
     t_s: float
@@ -174,6 +175,7 @@ class HandoverTarget:
     T_base_wrist: Mat4 | None = None
     object_centroid_base: NDArray[np.float64] | None = None
     hand_points_base: Points | None = None
+    object_points_base: Points | None = None  # the kept reconstruction, on the latest wrist pose
     v_base_mps: NDArray[np.float64] | None = None  # velocity of the grasp point, for a moving target
     quality: float | None = None
 

@@ -90,7 +90,11 @@ class VideoWriter:
         h = max(t.shape[0] for t in tiles)
         tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, 0, cv2.BORDER_CONSTANT) for t in tiles]
         img = np.ascontiguousarray(np.concatenate(tiles, axis=1))
-        label = f"{state}  frame {frame.index}  " + ("target ok" if target.valid else f"no target: {target.reason}")
+        if target.T_base_grasp is None:
+            status = f"no target: {target.reason}"
+        else:
+            status = "target" if target.valid else f"kept grasp ({target.reason})"
+        label = f"{state}  frame {frame.index}  {status}"
         cv2.putText(img, label[:110], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         if self._writer is None:
             import imageio.v2 as imageio

@@ -46,6 +46,7 @@ class ChainPerceiver(Perceiver):
         self.stats = ChainStats()
         self._planned_for: Reconstruction | None = None
         self._grasps: GraspSet | None = None
+        self._last_choice: tuple[Mat4, float, float] | None = None
         self.last_observation: Observation | None = None
 
     @classmethod
@@ -63,6 +64,7 @@ class ChainPerceiver(Perceiver):
         self.selector.reset()
         self._planned_for = None
         self._grasps = None
+        self._last_choice = None
 
     def _invalid(self, frame: StereoFrame, reason: str, obs: Observation | None = None) -> HandoverTarget:
         return HandoverTarget(t_s=frame.t_s, frame_index=frame.index, valid=False, reason=reason,
@@ -70,20 +72,28 @@ class ChainPerceiver(Perceiver):
                               object_centroid_base=obs.object_centroid_base if obs else None)
 
     def process(self, frame: StereoFrame, T_base_tcp: Mat4) -> HandoverTarget:
+        """One frame. Only a valid observation (a pair in every view, triangulation passed) may
+        update the reconstruction; any frame with a wrist pose re-anchors the kept grasps, so the
+        target follows the hand even while an approaching gripper hides part of the object. Such a
+        target carries ``valid=False`` and its reason, which the state machine's 10 s rule counts."""
         self.stats.frames += 1
         obs = self.observer.observe(frame)
         self.last_observation = obs
+        why = ""
         if not obs.valid:
             why = "triangulation check failed" if obs.object_centroid_base is not None else "no hand-object pair in every view"
             if obs.reprojection_px:
                 why += " (reprojection " + ", ".join(f"{e:.1f}" for e in obs.reprojection_px) + " px)"
-            return self._invalid(frame, why, obs)
-        self.stats.valid_observations += 1
+        else:
+            self.stats.valid_observations += 1
         if obs.T_base_wrist is None:
-            return self._invalid(frame, "no wrist pose", obs)
-        kept = self.tracker.update(self.reconstructor.reconstruct(frame, obs))
+            return self._invalid(frame, why or "no wrist pose", obs)
+        if obs.valid:
+            kept = self.tracker.update(self.reconstructor.reconstruct(frame, obs))
+        else:
+            kept = self.tracker.kept
         if kept is None:
-            return self._invalid(frame, "no reconstruction kept yet", obs)
+            return self._invalid(frame, why or "no reconstruction kept yet", obs)
         if kept is not self._planned_for:
             self.stats.reconstructions_kept += 1
             hint_base = np.asarray(obs.object_centroid_base if obs.object_centroid_base is not None
@@ -91,22 +101,45 @@ class ChainPerceiver(Perceiver):
             hint_base[2] = 0.0  # approach horizontally, from the robot towards the object
             n = float(np.linalg.norm(hint_base))
             hint_wrist = invert(obs.T_base_wrist)[:3, :3] @ (hint_base / n) if n > 1e-6 else None
-            self._grasps = self.planner.plan(kept.object_points_wrist, kept.hand_points_wrist,
-                                             approach_hint_wrist=hint_wrist, t_s=kept.t_s)
+            plan = self.planner.plan(kept.object_points_wrist, kept.hand_points_wrist,
+                                     approach_hint_wrist=hint_wrist, t_s=kept.t_s)
+            reused = len(plan) == 0 and self._grasps is not None and len(self._grasps) > 0
+            if reused and self._grasps is not None:
+                # A better-scoring reconstruction that leaves no grasp: keep those of the previous
+                # plan that are still clear of the new hand, so one bloated hand hull does not
+                # leave the arm with nothing while the person waits.
+                prev = self._grasps
+                clear = self.planner.hand_clear(prev.T_wrist_grasp, kept.hand_points_wrist)
+                plan = GraspSet(t_s=prev.t_s, T_wrist_grasp=prev.T_wrist_grasp[clear], scores=prev.scores[clear],
+                                widths_m=prev.widths_m[clear], rejected_by_hand=int((~clear).sum()),
+                                reason="" if clear.any() else plan.reason)
+            if self._last_choice is not None and len(plan) > 0 and not reused:
+                # The grasp chosen last stays a candidate while it is clear of the new hand, so a
+                # fresh sample does not make the choice jump (the selector's hysteresis keeps it
+                # unless a new grasp is better by hysteresis_m).
+                T_last, width_last, score_last = self._last_choice
+                if bool(self.planner.hand_clear(T_last[None], kept.hand_points_wrist)[0]):
+                    plan = GraspSet(t_s=plan.t_s, T_wrist_grasp=np.concatenate([plan.T_wrist_grasp, T_last[None]]),
+                                    scores=np.append(plan.scores, score_last), widths_m=np.append(plan.widths_m, width_last),
+                                    rejected_by_hand=plan.rejected_by_hand, reason=plan.reason)
+            self._grasps = plan
             self._planned_for = kept
             self.stats.plans += 1
         grasps = self._grasps
         if grasps is None or len(grasps) == 0:
-            return self._invalid(frame, f"no grasp clear of the hand ({grasps.reason if grasps else 'not planned'})", obs)
+            return self._invalid(frame, why or f"no grasp clear of the hand ({grasps.reason if grasps else 'not planned'})",
+                                 obs)
         # The grasps live in the wrist frame of the kept reconstruction; anchor them on the latest wrist.
         sel = self.selector.select(grasps, obs.T_base_wrist, T_base_tcp)
         if sel.choice is None:
-            return self._invalid(frame, sel.reason, obs)
+            return self._invalid(frame, why or sel.reason, obs)
         c = sel.choice
+        self._last_choice = (c.T_wrist_grasp, c.width_m, c.score)
         self.stats.targets += 1
-        hand_base = kept.hand_points_wrist @ obs.T_base_wrist[:3, :3].T + obs.T_base_wrist[:3, 3]
+        R, t = obs.T_base_wrist[:3, :3], obs.T_base_wrist[:3, 3]
         return HandoverTarget(
-            t_s=frame.t_s, frame_index=frame.index, valid=True, T_base_grasp=c.T_base_grasp,
+            t_s=frame.t_s, frame_index=frame.index, valid=obs.valid, reason=why, T_base_grasp=c.T_base_grasp,
             T_base_standoff=c.T_base_standoff, width_m=c.width_m, T_base_wrist=obs.T_base_wrist,
-            object_centroid_base=obs.object_centroid_base, hand_points_base=hand_base, quality=kept.quality,
+            object_centroid_base=obs.object_centroid_base, hand_points_base=kept.hand_points_wrist @ R.T + t,
+            object_points_base=kept.object_points_wrist @ R.T + t, quality=kept.quality,
         )

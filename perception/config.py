@@ -114,6 +114,43 @@ class ObjectConfig(Section):
     fastsam_iou: float = Field(default=0.9, gt=0, lt=1)
 
 
+class StereoHOConfig(Section):
+    """StereoHO model sizes and inference settings (perception.reconstruction.stereoho).
+
+    The architecture keys (grid .. head_attention) must match the checkpoint's own model config;
+    the backend says which differ. Defaults are the authors' code: a 128^3 T-SDF over cube_m,
+    16^3-voxel patches (8^3 latent cells), codebook 256 x 128 (the paper: 512 x 128).
+    """
+
+    grid: int = Field(default=128, ge=8, le=512)  # T-SDF resolution per side (voxels)
+    patch: int = Field(default=16, ge=2, le=64)  # voxels per patch side (latent = grid / patch)
+    truncation_m: float = Field(default=0.02, gt=0, le=0.2)  # T-SDF truncation (+-, m)
+    codebook_size: int = Field(default=256, ge=2, le=8192)  # C
+    embed_dim: int = Field(default=128, ge=2, le=1024)  # S
+    vqvae_channels: int = Field(default=64, ge=4, le=512)  # widest 3D conv of the patch encoder / decoder
+    backbone_width: int = Field(default=64, ge=8, le=128)  # ResNet-18 base width (64: standard, ImageNet-loadable)
+    crop_px: int = Field(default=256, ge=32, le=1024)  # square 4-channel crops (masked RGB + object mask)
+    crop_pad: float = Field(default=1.3, ge=1.0, le=4.0)  # crop side = pad x the hand+object box's longer side
+    head_channels: int = Field(default=128, ge=8, le=1024)  # width of the 3D prediction heads
+    head_blocks: int = Field(default=2, ge=0, le=16)  # 3D residual blocks per head
+    head_attention: bool = True  # one self-attention block over the latent cells per head
+    # Inference: the T-SDF is sampled on query_grid^3 points over the cube; |s| < surface_m is surface.
+    query_grid: int = Field(default=40, ge=4, le=512)
+    surface_m: float = Field(default=0.01, gt=0, le=0.1)
+    dtype: Literal["float32", "bfloat16", "float16"] = "float32"  # autocast dtype on CUDA (CPU: float32)
+    max_points: int = Field(default=0, ge=0, le=10_000_000)  # per part after the threshold; 0: all
+
+    @model_validator(mode="after")
+    def _patches(self) -> "StereoHOConfig":
+        if self.grid % self.patch:
+            raise ValueError(f"grid ({self.grid}) must be a multiple of patch ({self.patch})")
+        if self.patch & (self.patch - 1):
+            raise ValueError(f"patch ({self.patch}) must be a power of two")
+        if self.surface_m > self.truncation_m:
+            raise ValueError(f"surface_m ({self.surface_m}) must be at most truncation_m ({self.truncation_m})")
+        return self
+
+
 class ReconstructionConfig(Section):
     type: Literal["visual_hull", "depth", "stereoho"] = "visual_hull"
     cube_m: float = Field(default=0.52, gt=0.05, le=2.0)  # grid side, centred on the wrist
@@ -134,6 +171,8 @@ class ReconstructionConfig(Section):
     # Depth backend: readings outside this range are sensor noise (D435i: ~0.1 m min range).
     depth_min_m: float = Field(default=0.1, ge=0.0, le=2.0)
     depth_max_m: float = Field(default=3.0, gt=0.1, le=20.0)
+    # StereoHO (type stereoho): model sizes and inference settings; weights and device above.
+    stereoho: StereoHOConfig = StereoHOConfig()
 
     @model_validator(mode="after")
     def _sizes(self) -> "ReconstructionConfig":
@@ -178,8 +217,9 @@ class GraspConfig(Section):
     weight_centre: float = Field(default=0.2, ge=0, le=1.0)
     weight_approach: float = Field(default=0.2, ge=0, le=1.0)
     # With an approach hint, grasps whose approach deviates more than this from it are dropped
-    # (pi/2: the gripper never has to come round the object toward the robot).
-    approach_max_angle_rad: float = Field(default=1.5708, gt=0, le=3.1416)
+    # (0.8 rad, 45 deg: the gripper comes from the robot's side, where two side cameras see the
+    # object's width best; sideways approaches close along the visual hull's long, bloated axis).
+    approach_max_angle_rad: float = Field(default=0.8, gt=0, le=3.1416)
     # Selection: cost = position distance + rotation_weight * angle; switch only if better by this.
     rotation_weight_m_per_rad: float = Field(default=0.05, ge=0, le=1.0)
     hysteresis_m: float = Field(default=0.02, ge=0, le=0.5)

@@ -63,3 +63,22 @@ def test_invalid_observation_gives_an_invalid_target_with_a_reason() -> None:
     tgt = chain.process(scene.frame, np.eye(4))
     assert not tgt.valid and "triangulation" in tgt.reason and "9.0" in tgt.reason
     assert tgt.T_base_grasp is None
+
+
+def test_a_new_reconstruction_without_grasps_keeps_the_old_grasps_clear_of_its_hand() -> None:
+    scene = make_scene()
+    obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
+    chain = ChainPerceiver.from_config(HandoverConfig(), ReplayObserver(obs))
+    tcp = gripper_facing(scene.T_base_wrist[:3, 3])
+    first = chain.process(scene.frame, tcp)
+    assert first.valid and len(chain._grasps) > 0
+    n_before = len(chain._grasps)
+    # A new kept reconstruction whose planner finds nothing (its hand hull swallowed everything).
+    chain.planner.plan = lambda *a, **k: dataclasses.replace(chain._grasps, T_wrist_grasp=chain._grasps.T_wrist_grasp[:0],
+                                                               scores=chain._grasps.scores[:0],
+                                                               widths_m=chain._grasps.widths_m[:0], reason="all in the hand")
+    chain.tracker.reset()
+    second = chain.process(scene.frame, tcp)
+    assert second.valid and 0 < len(chain._grasps) <= n_before
+    # Every grasp kept is still clear of the new hand points.
+    assert chain.planner.hand_clear(chain._grasps.T_wrist_grasp, chain.tracker.kept.hand_points_wrist).all()

@@ -143,7 +143,7 @@ async def test_missed_grasp_retries_then_succeeds(tmp_path: Path) -> None:
     out, path, _, gripper, _ = await run(tmp_path, still_person, gripper=FakeGripper(holds=lambda: next(tries)))
     assert out.outcome == "delivered" and out.grasp_attempts == 2
     assert path[:6] == ["waiting_for_object", "approaching", "standoff", "grasping", "standoff", "grasping"]
-    assert gripper.commands[:3] == ["grasp", "open", "grasp"]
+    assert gripper.commands[:4] == ["open", "grasp", "open", "grasp"]  # every trial starts open
 
 
 async def test_missed_grasps_abort_after_the_retries(tmp_path: Path) -> None:

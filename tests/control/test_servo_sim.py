@@ -128,10 +128,12 @@ def _approach_hand(arm: ServoArm, *, hand_dy_m: float, near_hand_ok: bool, durat
 
 
 SPEED_TOL_MPS = 0.01  # one cycle of measured-speed quantisation
+# The hand zone these tests measure against (pinned, so a change of the defaults keeps them meaningful).
+ZONE = dict(hand_slow_zone_m=0.2, hand_slow_speed_mps=0.15, hand_stop_m=0.03, near_hand_speed_mps=0.02)
 
 
 def test_speed_is_capped_near_the_hand(arm_factory: ArmFactory) -> None:
-    arm = arm_factory()
+    arm = arm_factory(safety=ZONE)
     log = _approach_hand(arm, hand_dy_m=0.25, near_hand_ok=False, duration_s=2.0)
     assert max(s for _, s, _ in log) > 0.2  # it did move fast outside the zone
     for d, speed, _f in log:
@@ -144,7 +146,7 @@ def test_speed_is_capped_near_the_hand(arm_factory: ArmFactory) -> None:
 
 
 def test_speed_is_zero_at_hand_stop(arm_factory: ArmFactory) -> None:
-    arm = arm_factory()
+    arm = arm_factory(safety=ZONE)
     log = _approach_hand(arm, hand_dy_m=0.025, near_hand_ok=False, duration_s=0.5)
     assert max(s for _, s, _ in log) < 1e-9
     assert log[-1][2] == 0.0
@@ -152,7 +154,7 @@ def test_speed_is_zero_at_hand_stop(arm_factory: ArmFactory) -> None:
 
 
 def test_inside_hand_stop_the_arm_may_still_retreat(arm_factory: ArmFactory) -> None:
-    arm = arm_factory()
+    arm = arm_factory(safety=ZONE)
     T0 = arm.state().T_base_tcp.copy()
     hand = T0[:3, 3] + np.array([0.0, 0.02, 0.0])  # a hand steps to 2 cm of the TCP
     arm.set_hand_points(hand[None, :], time.monotonic())
@@ -175,7 +177,7 @@ def test_inside_hand_stop_the_arm_may_still_retreat(arm_factory: ArmFactory) -> 
 
 
 def test_near_hand_ok_lets_the_grasp_pose_creep_in(arm_factory: ArmFactory) -> None:
-    arm = arm_factory()
+    arm = arm_factory(safety=ZONE)
     log = _approach_hand(arm, hand_dy_m=0.05, near_hand_ok=True, duration_s=2.5)
     inside = [(d, s) for d, s, _ in log if d < 0.03]
     assert inside, "the grasp pose must be reachable inside hand_stop_m"
