@@ -54,8 +54,8 @@ class MotionLimits(Section):
     """Cartesian limits of the Ruckig trajectory (translation and rotation)."""
 
     max_speed_mps: float = Field(default=0.6, gt=0, le=1.5)
-    max_accel_mps2: float = Field(default=1.5, gt=0, le=10)
-    max_jerk_mps3: float = Field(default=15.0, gt=0, le=500)
+    max_accel_mps2: float = Field(default=2.5, gt=0, le=10)
+    max_jerk_mps3: float = Field(default=30.0, gt=0, le=500)
     max_angular_speed_rps: float = Field(default=1.5, gt=0, le=3.2)
     max_angular_accel_rps2: float = Field(default=4.0, gt=0, le=30)
     max_angular_jerk_rps3: float = Field(default=40.0, gt=0, le=1000)

@@ -157,6 +157,7 @@ class HandoverTask:
         self._abort_reason = ""
         self._abort_outcome = "aborted"
         self._last_target: HandoverTarget | None = None
+        self._object_below_tcp_m: float | None = None
         self._last_arm_sample_s = -float("inf")
 
     async def _after_state_change(self, event: Any) -> None:
@@ -189,6 +190,9 @@ class HandoverTask:
         T = self.delivery_T.copy()
         if self.cfg.keep_grasp_orientation:
             T[:3, :3] = self.arm.state().T_base_tcp[:3, :3]
+        if self._object_below_tcp_m is not None:
+            # Set the object down instead of dropping it: its lowest point just above the table.
+            T[2, 3] = self.cfg.table_z_m + self._object_below_tcp_m + self.cfg.place_clearance_m
         self._command_move(T)
 
     def on_enter_homing(self, event: Any) -> None:
@@ -375,6 +379,9 @@ class HandoverTask:
         if result is not None and self._grip_kind == "grasp":
             if result.object_detected:
                 self._grasp_T = arm.T_base_tcp.copy()
+                pts = self._last_target.object_points_base if self._last_target is not None else None
+                if pts is not None and len(pts):
+                    self._object_below_tcp_m = max(0.0, float(arm.T_base_tcp[2, 3] - np.min(np.asarray(pts)[:, 2])))
                 self.outcome.grasped = True
                 await self.grasped(reason=f"object held, width {result.width_m * 1000:.0f} mm")
                 return
@@ -398,7 +405,7 @@ class HandoverTask:
             self.outcome.grasp_attempts += 1
             self._start_grip("grasp")
 
-    async def _arrived(self, now: float, arm: ArmState) -> bool:
+    async def _arrived(self, now: float, arm: ArmState, *, settle: bool = True) -> bool:
         if self._move_T is None:
             return False
         if self._time_in_state(now) > self.cfg.move_timeout_s:
@@ -408,11 +415,12 @@ class HandoverTask:
             await self.abort(reason=f"{self.state} took longer than {self.cfg.move_timeout_s:.0f} s",
                              outcome="dropped" if self.outcome.grasped else "aborted")
             return False
-        return arm.settled and self._near(arm.T_base_tcp, self._move_T, self.cfg.reach_pos_tol_m,
-                                          self.cfg.reach_rot_tol_rad)
+        return (arm.settled or not settle) and self._near(arm.T_base_tcp, self._move_T, self.cfg.reach_pos_tol_m,
+                                                          self.cfg.reach_rot_tol_rad)
 
     async def _step_retracting(self, now: float, arm: ArmState) -> None:
-        if not await self._arrived(now, arm):
+        # The retract is a waypoint: passing within the tolerance is enough, the arm need not stop.
+        if not await self._arrived(now, arm, settle=False):
             return
         width = await asyncio.get_running_loop().run_in_executor(self._executor, self.gripper.width_m)
         if width < MIN_HELD_WIDTH_M:

@@ -195,11 +195,17 @@ class GraspConfig(Section):
     grasp_depth_m: float = Field(default=0.01, ge=0, le=0.1)
     finger_width_m: float = Field(default=0.022, gt=0, le=0.1)  # 2F-85 pad width (along y)
     palm_width_m: float = Field(default=0.04, gt=0, le=0.2)  # gripper body thickness (along y)
-    # Hand-clearance box in the grasp frame (the reference: x +-0.035, y +-0.01, z -0.15..0.20).
-    clearance_half_x_m: float = Field(default=0.035, gt=0, le=0.3)
-    clearance_half_y_m: float = Field(default=0.01, gt=0, le=0.3)
+    # Hand-clearance box in the grasp frame: what the open gripper sweeps on its way in. The
+    # reference used x +-0.035, y +-0.01, z -0.15..0.20 in GraspNet's frame (origin at the gripper
+    # base); here the origin is between the fingertips, so: across the open fingers and their pads
+    # (85 mm + 2 x 12 mm, +-0.055), the pad width plus margin (+-0.015), from 0.15 m behind the tips
+    # (fingers, body, wrist) to 0.02 m ahead of them. Nothing of the gripper goes farther ahead;
+    # the reference's 0.20 m there reached through the object into the holding hand and rejected
+    # every grasp of an object held from behind.
+    clearance_half_x_m: float = Field(default=0.055, gt=0, le=0.3)
+    clearance_half_y_m: float = Field(default=0.015, gt=0, le=0.3)
     clearance_z_min_m: float = Field(default=-0.15, ge=-1.0, le=0)
-    clearance_z_max_m: float = Field(default=0.20, ge=0, le=1.0)
+    clearance_z_max_m: float = Field(default=0.02, ge=0, le=1.0)
     # No hand points means the clearance cannot be checked: plan nothing rather than risk the hand.
     require_hand_points: bool = True
     # Sampling: num_candidates * sample_factor raw grasps, approach_samples approach directions

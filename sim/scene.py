@@ -31,7 +31,7 @@ class SimScene:
     def begin_trial(self, index: int) -> TrialSetup:
         seed = self.seed + index
         plan = self.world.reset_trial(seed=seed, style=self.style, location=self.location)
-        self.setup = TrialSetup(object=self.object_name, filled=self.filled, location=plan.location_index,
+        self.setup = TrialSetup(object=self.object_name, filled=self.filled, location=plan.location_index + 1,  # 1-based, as on the CLI
                                 style=self.style, seed=seed)
         return self.setup
 

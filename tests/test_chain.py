@@ -23,6 +23,11 @@ class ReplayObserver(Observer):
         return self.obs
 
 
+# The synthetic cup lies on an upturned palm: it can only be taken from above, so the approach
+# cone is opened to 90 deg from the robot-side direction.
+TOP = {"grasps": {"approach_max_angle_rad": 1.5708}}
+
+
 def gripper_facing(p: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -35,7 +40,7 @@ def test_chain_gives_a_grasp_that_follows_the_wrist() -> None:
     obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
     observer = ReplayObserver(obs)
     # Keep a reconstruction only when one beats it, so the second frame re-uses the first.
-    cfg = HandoverConfig.model_validate({"perception": {"reconstruction": {"keep_quality": 100.0}}})
+    cfg = HandoverConfig.model_validate({"perception": {"reconstruction": {"keep_quality": 100.0}, **TOP}})
     chain = ChainPerceiver.from_config(cfg, observer)
     tcp = gripper_facing(scene.T_base_wrist[:3, 3])
     tgt = chain.process(scene.frame, tcp)
@@ -68,7 +73,7 @@ def test_invalid_observation_gives_an_invalid_target_with_a_reason() -> None:
 def test_a_new_reconstruction_without_grasps_keeps_the_old_grasps_clear_of_its_hand() -> None:
     scene = make_scene()
     obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
-    chain = ChainPerceiver.from_config(HandoverConfig(), ReplayObserver(obs))
+    chain = ChainPerceiver.from_config(HandoverConfig.model_validate({"perception": TOP}), ReplayObserver(obs))
     tcp = gripper_facing(scene.T_base_wrist[:3, 3])
     first = chain.process(scene.frame, tcp)
     assert first.valid and len(chain._grasps) > 0
