@@ -27,7 +27,7 @@ task:
   grasp_timeout_s: 8.0           # grasping time limit (s)
   move_timeout_s: 15.0           # retract, deliver and home time limit each (s)
   trial_timeout_s: 60.0          # a whole trial's time limit, waiting to release (s)
-  delivery_pose: [0.10, -0.50, 0.20, 0.0, 3.1416, 0.0]   # where the object is put down (UR pose vector)
+  delivery_pose: [0.45, -0.45, 0.20, 0.0, 3.1416, 0.0]   # where the object is put down (UR pose vector)
   keep_grasp_orientation: true   # deliver with the orientation it was grasped in (only the position above is used)
   place_clearance_m: 0.01        # put the object's lowest reconstructed point this far above the table (m)
   table_z_m: 0.0                 # table top height in the base frame (m)

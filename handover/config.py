@@ -69,7 +69,9 @@ class TaskConfig(Section):
     trial_timeout_s: float = Field(default=60.0, gt=0, le=3600)
     # Where the object is put down (TCP pose, UR pose vector, base frame). With
     # keep_grasp_orientation only its position is used, so a container stays as upright as it was held.
-    delivery_pose: PoseVec = Field(default=[0.10, -0.50, 0.20, 0.0, 3.1416, 0.0], min_length=6, max_length=6)
+    # The default stands 0.45 m out to the side, so the straight carry from the handover zone stays
+    # clear of the cylinder round the base axis where the UR's shoulder offset has no IK solution.
+    delivery_pose: PoseVec = Field(default=[0.45, -0.45, 0.20, 0.0, 3.1416, 0.0], min_length=6, max_length=6)
     keep_grasp_orientation: bool = True
     # With the held object's reconstruction, the TCP goes down until the object's lowest point is
     # this far above the table top at table_z_m (base frame), instead of delivery_pose's height.

@@ -316,7 +316,7 @@ class World:
                  filled: bool = False, robot_model: str = "ur5", tcp_offset_m: float = 0.174,
                  start_joints_rad: Sequence[float] = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0),
                  max_joint_speed_rps: float = math.pi, stroke_m: float = 0.085, stroke_time_s: float = 0.6,
-                 delivery_xy_m: Sequence[float] = (0.10, -0.50), clock: Callable[[], float] = time.monotonic,
+                 delivery_xy_m: Sequence[float] = (0.45, -0.45), clock: Callable[[], float] = time.monotonic,
                  style: str = "hold", location: int | None = None, seed: int = 0) -> None:
         self.cfg = cfg
         self.spec = get_object(object_name)
