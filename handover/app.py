@@ -353,8 +353,11 @@ class Runtime:
         try:
             outcome = trial.result()
         except Exception as exc:
-            self.records.add_trial(TrialRecord(trial=index, outcome="failed", failure=str(exc),
-                                               phases_s=task.outcome.phases_s, seed=self.cfg.run.seed + index))
+            self.records.add_trial(TrialRecord(
+                trial=index, object=setup.object if setup else "", filled=bool(setup and setup.filled),
+                location=setup.location if setup else None, style=setup.style if setup else "",
+                seed=setup.seed if setup else self.cfg.run.seed + index, outcome="failed", failure=str(exc),
+                phases_s=task.outcome.phases_s, grasp_attempts=task.outcome.grasp_attempts))
             raise
         self.records.add_trial(self._trial_record(index, outcome, setup))
         self.records.event("trial_finished", trial=index, outcome=outcome.outcome, failure=outcome.failure,

@@ -191,7 +191,7 @@ def cmd_bench(args: argparse.Namespace) -> ExitCode:
     log.info("benchmark: %d configurations x %d trials", len(specs), args.trials_per_config)
     try:
         code = run_trials(cfg, records, iter([(s, seed + 1000 * i) for i, s in enumerate(specs)]),
-                          trials_each=args.trials_per_config)
+                          trials_each=args.trials_per_config, continue_on_fault=True)
     finally:
         records.close()
         logging.getLogger().removeHandler(handler)

@@ -149,6 +149,7 @@ class HandoverTask:
         self._speed_mps: float = float("inf")
         self._last_grasp_pos: tuple[float, Any] | None = None
         self._min_object_range_m = float("inf")
+        self._max_object_z_m = -float("inf")
         self._grip_future: asyncio.Future[GripResult] | None = None
         self._grip_kind = ""
         self._approach_start_s: float | None = None
@@ -298,8 +299,14 @@ class HandoverTask:
         if tgt.valid and tgt.object_centroid_base is not None:
             # Only validated (triangulated) centroids count: a kept grasp re-anchored on the wrist
             # says nothing new about where the object is.
-            rng = float(np.linalg.norm(np.asarray(tgt.object_centroid_base)[:2]))
+            p = np.asarray(tgt.object_centroid_base)
+            rng = float(np.linalg.norm(p[:2]))
             self._min_object_range_m = min(self._min_object_range_m, rng)
+            self._max_object_z_m = max(self._max_object_z_m, float(p[2]))
+            fell_m = self._max_object_z_m - float(p[2])
+            if fell_m > self.cfg.withdraw_m:
+                await self.abort(reason=f"object fell {fell_m:.2f} m from the hand")
+                return None
             if rng > self._min_object_range_m + self.cfg.withdraw_m:
                 await self.abort(reason=f"object withdrawn by {rng - self._min_object_range_m:.2f} m")
                 return None

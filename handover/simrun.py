@@ -18,6 +18,7 @@ from pathlib import Path
 
 from handover.app import Cell, Runtime
 from handover.config import HandoverConfig
+from control.errors import HardwareError
 from handover.errors import ExitCode, InputError
 from handover.records import RunRecords
 from handover.types import Mat4
@@ -87,8 +88,12 @@ def _sim_cfg(cfg: HandoverConfig) -> HandoverConfig:
 
 
 def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[TrialSpec | None, int]],
-               *, trials_each: int, video_dir: Path | None = None) -> ExitCode:
-    """Run ``trials_each`` trials of every (spec, seed), a fresh world per spec. Blocks."""
+               *, trials_each: int, video_dir: Path | None = None, continue_on_fault: bool = False) -> ExitCode:
+    """Run ``trials_each`` trials of every (spec, seed), a fresh world per spec. Blocks.
+
+    ``continue_on_fault`` (the benchmark): a simulated device fault fails that configuration's
+    trial, is recorded, and the benchmark goes on with the next; otherwise it is raised (exit 3).
+    """
     cfg = _sim_cfg(cfg)
     worst = ExitCode.OK
     index = 0
@@ -102,6 +107,12 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
             attach_video(runtime, video_dir / f"trial_{index:03d}.mp4")
         try:
             code = asyncio.run(runtime.run())
+        except HardwareError as exc:
+            if not continue_on_fault:
+                raise
+            log.error("%s: %s; going on with the next configuration", spec, exc)
+            records.event("configuration_failed", object=spec.object if spec else "", error=str(exc))
+            code = ExitCode.TASK_FAILED
         finally:
             stop_world()
         index += trials_each
