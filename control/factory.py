@@ -16,6 +16,17 @@ from control.servo import ServoArm
 SIM_DEFAULT_RATE_HZ = {"ur5": 125.0, "ur5e": 500.0}
 
 
+def sim_rate_hz(robot_cfg: RobotConfig) -> float:
+    """The servo rate of a simulated arm: ``robot.rate_hz``, else the controller it mimics."""
+    if robot_cfg.rate_hz:
+        return robot_cfg.rate_hz
+    if robot_cfg.controller == "e_series":
+        return 500.0
+    if robot_cfg.controller == "cb3":
+        return 125.0
+    return SIM_DEFAULT_RATE_HZ[robot_cfg.model]
+
+
 def make_arm(
     robot_cfg: RobotConfig,
     control_cfg: ControlConfig,
@@ -27,14 +38,7 @@ def make_arm(
     if robot_cfg.type == "sim":
         from control.backends.sim import SimRobotBackend
 
-        if robot_cfg.rate_hz:
-            rate = robot_cfg.rate_hz
-        elif robot_cfg.controller == "e_series":
-            rate = 500.0
-        elif robot_cfg.controller == "cb3":
-            rate = 125.0
-        else:
-            rate = SIM_DEFAULT_RATE_HZ[robot_cfg.model]
+        rate = sim_rate_hz(robot_cfg)
         backend = SimRobotBackend(
             model=robot_cfg.model,
             tcp_offset_m=robot_cfg.tcp_offset_m,

@@ -21,6 +21,8 @@ from sim.world import World  # noqa: I001  (sets MUJOCO_GL before mujoco is impo
 
 import mujoco  # noqa: E402
 
+from control.backends.sim import SimRobotBackend  # noqa: E402
+
 from control.backends.base import RobotBackend, RobotSample  # noqa: E402
 from control.config import GripperConfig  # noqa: E402
 from control.errors import HardwareError  # noqa: E402
@@ -35,92 +37,38 @@ logger = logging.getLogger(__name__)
 # ----------------------------------------------------------------------------------- the arm
 
 
-class MujocoRobotBackend(RobotBackend):
-    """The MuJoCo UR5 at a fixed servo rate on the wall clock; kinematic joints, real contacts."""
+class MujocoRobotBackend(SimRobotBackend):
+    """The MuJoCo UR5 at a fixed servo rate on the wall clock; kinematic joints, real contacts.
+
+    The controller side (safety reports, a dropped link, IK, pacing) is the kinematic simulator's;
+    only the joints live in the MuJoCo world, where each physics step moves them toward the target.
+    """
 
     def __init__(self, world: World, *, model: str = "ur5", tcp_offset_m: float = 0.174, rate_hz: float = 125.0,
                  clock: Callable[[], float] = time.monotonic, spin_s: float = 0.0005) -> None:
-        if rate_hz <= 0:
-            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        # The world limits the joint speed itself; the kinematic step limit is not used here.
+        super().__init__(model=model, tcp_offset_m=tcp_offset_m, rate_hz=rate_hz, start_joints_rad=[0.0] * 6,
+                         max_joint_speed_rps=math.pi, clock=clock, spin_s=spin_s)
         self.world = world
-        self.model = model
-        self.tcp_offset_m = tcp_offset_m
-        self.period_s = 1.0 / rate_hz
         self.name = f"MujocoRobotBackend({model}, {rate_hz:g} Hz)"
-        self._clock = clock
-        self._sleeper = PeriodicSleeper(self.period_s, clock=clock, spin_s=spin_s)
-        self._connected = False
-        self._lost = False
-        self._safety = SafetyStatus.NORMAL
-        self._safety_detail = ""
-        self._events: list[SafetyEvent] = []
-        self._unreachable = False
 
-    # -- simulated controller events (fault injection, as the kinematic backend) -------------
     def trigger_safety(self, status: SafetyStatus, detail: str = "") -> None:
-        """Report a safety stop from the next cycle on; ``NORMAL`` clears it."""
-        self._safety = status
-        self._safety_detail = detail or (
-            "" if status is SafetyStatus.NORMAL else f"The simulated controller reports {status.value}.")
+        super().trigger_safety(status, detail)
         if status is not SafetyStatus.NORMAL:
-            self.world.set_arm_target(self.world.arm_joints())  # a stopped arm stands still
+            self._stand_still()  # a stopped arm stands still
 
-    def drop_connection(self) -> None:
-        """Make the next read fail as a lost link would."""
-        self._lost = True
+    def _joints(self) -> NDArray[np.float64]:
+        return self.world.arm_joints()
 
-    # -- RobotBackend -------------------------------------------------------------------------
+    def _command_joints(self, q_goal: NDArray[np.float64]) -> None:
+        self.world.set_arm_target(q_goal)
+
+    def _stand_still(self) -> None:
+        self.world.set_arm_target(self.world.arm_joints())
+
     def connect(self) -> None:
         self.world.start()
-        self._connected = True
-        self._lost = False
-        logger.info("%s connected (MuJoCo)", self.name)
-
-    def read(self) -> RobotSample:
-        if self._lost or not self._connected:
-            raise HardwareError("The simulated robot link was dropped: restart the run.")
-        q = self.world.arm_joints()
-        return RobotSample(T_base_tcp=fk(q, self.model, self.tcp_offset_m), joints_rad=q, safety=self._safety,
-                           safety_detail=self._safety_detail)
-
-    def servo(self, T_base_tcp: Mat4) -> bool:
-        if self._safety is not SafetyStatus.NORMAL or self._lost:
-            return False
-        q_now = self.world.arm_joints()
-        q_goal = ik_nearest(T_base_tcp, q_now, self.model, self.tcp_offset_m)
-        if q_goal is None:
-            if not self._unreachable:
-                self._events.append(SafetyEvent(
-                    t_s=self._clock(), kind="unreachable",
-                    detail="servo target out of reach; the simulated arm keeps its last pose",
-                    data={"x": float(T_base_tcp[0, 3]), "y": float(T_base_tcp[1, 3]), "z": float(T_base_tcp[2, 3])}))
-            self._unreachable = True
-            self.world.set_arm_target(q_now)
-            return True
-        self._unreachable = False
-        self.world.set_arm_target(q_goal)
-        return True
-
-    def servo_stop(self) -> bool:
-        self.world.set_arm_target(self.world.arm_joints())
-        return True
-
-    def begin_cycle(self) -> None:
-        pass
-
-    def end_cycle(self) -> None:
-        self._sleeper.wait()
-
-    def recover(self) -> None:
-        if self._safety is not SafetyStatus.NORMAL:
-            raise HardwareError(self._safety_detail or "The simulated controller is still stopped.")
-
-    def drain_events(self) -> list[SafetyEvent]:
-        out, self._events = self._events, []
-        return out
-
-    def disconnect(self) -> None:
-        self._connected = False
+        super().connect()
 
 
 # ----------------------------------------------------------------------------------- the gripper

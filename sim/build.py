@@ -10,7 +10,7 @@ from typing import Any
 
 from sim.world import World  # noqa: I001  (first: sets MUJOCO_GL before mujoco is imported)
 
-from control.factory import SIM_DEFAULT_RATE_HZ
+from control.factory import sim_rate_hz
 from control.servo import ServoArm
 from sim.backends import MujocoCamera, MujocoGripper, MujocoRobotBackend
 from sim.cell import default_calibration
@@ -77,14 +77,7 @@ def build_sim_cell(cfg: Any, *, object_name: str | None = None, filled: bool | N
                   max_joint_speed_rps=robot.sim_max_joint_speed_rps, stroke_m=cfg.gripper.stroke_m,
                   stroke_time_s=cfg.gripper.sim_stroke_time_s, delivery_xy_m=cfg.task.delivery_pose[:2],
                   clock=clock, style=style, location=location, seed=seed)
-    if robot.rate_hz:
-        rate = robot.rate_hz
-    elif robot.controller == "e_series":
-        rate = 500.0
-    elif robot.controller == "cb3":
-        rate = 125.0
-    else:
-        rate = SIM_DEFAULT_RATE_HZ[robot.model]
+    rate = sim_rate_hz(robot)
     backend = MujocoRobotBackend(world, model=robot.model, tcp_offset_m=robot.tcp_offset_m, rate_hz=rate, clock=clock,
                                  spin_s=cfg.control.spin_s)
     arm = ServoArm(backend, cfg.control, cfg.safety, clock=clock, servo_reject_limit=robot.servo_reject_limit)

@@ -79,12 +79,29 @@ class SimRobotBackend(RobotBackend):
         self._lost = False
         logger.info("%s connected (simulated)", self.name)
 
+    # -- the joints: hooks a simulator with its own arm (the MuJoCo cell) overrides -------------
+    def _joints(self) -> NDArray[np.float64]:
+        return self._q.copy()
+
+    def _command_joints(self, q_goal: NDArray[np.float64]) -> None:
+        """Move toward ``q_goal`` this cycle, every joint within the joint speed."""
+        dq = q_goal - self._q
+        biggest = float(np.max(np.abs(dq)))
+        if biggest > self._max_step_rad:
+            # Scale the whole step so every joint keeps its share of the motion.
+            dq *= self._max_step_rad / biggest
+        self._q = self._q + dq
+
+    def _stand_still(self) -> None:
+        """Keep the present joints (the kinematic arm does so by itself)."""
+
     def read(self) -> RobotSample:
         if self._lost or not self._connected:
             raise HardwareError("The simulated robot link was dropped: restart the run.")
+        q = self._joints()
         return RobotSample(
-            T_base_tcp=fk(self._q, self.model, self.tcp_offset_m),
-            joints_rad=self._q.copy(),
+            T_base_tcp=fk(q, self.model, self.tcp_offset_m),
+            joints_rad=q,
             safety=self._safety,
             safety_detail=self._safety_detail,
         )
@@ -93,7 +110,7 @@ class SimRobotBackend(RobotBackend):
         if self._safety is not SafetyStatus.NORMAL or self._lost:
             # A stopped controller drops servo commands, as the real one does.
             return False
-        q_goal = ik_nearest(T_base_tcp, self._q, self.model, self.tcp_offset_m)
+        q_goal = ik_nearest(T_base_tcp, self._joints(), self.model, self.tcp_offset_m)
         if q_goal is None:
             if not self._unreachable:
                 self._events.append(
@@ -105,17 +122,14 @@ class SimRobotBackend(RobotBackend):
                     )
                 )
             self._unreachable = True
+            self._stand_still()
             return True
         self._unreachable = False
-        dq = q_goal - self._q
-        biggest = float(np.max(np.abs(dq)))
-        if biggest > self._max_step_rad:
-            # Scale the whole step so every joint keeps its share of the motion.
-            dq *= self._max_step_rad / biggest
-        self._q = self._q + dq
+        self._command_joints(q_goal)
         return True
 
     def servo_stop(self) -> bool:
+        self._stand_still()
         return True
 
     def begin_cycle(self) -> None:

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from control.errors import HardwareError
 from handover.errors import InputError
+from perception.cameras.calibration_file import calibration_from_mapping
 from handover.types import CameraCalibration, CameraFrame, StereoFrame
 from perception.cameras.base import Camera, EndOfStream
 from perception.cameras.timebase import PlaybackTimebase
@@ -88,34 +89,7 @@ def _calibration_entry(entry: dict[str, Any], where: str) -> CameraCalibration:
     name = str(entry.get("name", "")).strip()
     if not name:
         raise InputError(f"{where}: a camera has no name")
-    shapes = {"K": (3, 3), "T_base_cam": (4, 4)}
-    arrays: dict[str, NDArray[np.float64]] = {}
-    for key in ("K", "dist", "T_base_cam"):
-        if key not in entry:
-            raise InputError(f"{where}: camera {name} has no calibration {key}")
-        try:
-            arr = np.asarray(entry[key], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"{where}: camera {name}: {key} is not numeric") from None
-        want = shapes.get(key)
-        if want is not None and arr.shape != want:
-            raise InputError(f"{where}: camera {name}: {key} must be {want[0]}x{want[1]}, got shape {arr.shape}")
-        if key == "dist" and (arr.ndim != 1 or arr.size < 5):
-            raise InputError(f"{where}: camera {name}: dist needs 5 or more coefficients, got {arr.size}")
-        if not np.all(np.isfinite(arr)):
-            raise InputError(f"{where}: camera {name}: {key} contains NaN or infinity")
-        arrays[key] = arr
-    R = arrays["T_base_cam"][:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-        raise InputError(f"{where}: camera {name}: T_base_cam's rotation is not a rotation")
-    try:
-        width, height = int(entry["width"]), int(entry["height"])
-    except (KeyError, TypeError, ValueError):
-        raise InputError(f"{where}: camera {name}: width and height must be integers") from None
-    if width <= 0 or height <= 0:
-        raise InputError(f"{where}: camera {name}: width and height must be positive")
-    return CameraCalibration(name=name, K=arrays["K"], dist=arrays["dist"], width=width, height=height,
-                             T_base_cam=arrays["T_base_cam"])
+    return calibration_from_mapping(entry, name, where)
 
 
 def load_recording(path: str | Path) -> RecordingInfo:

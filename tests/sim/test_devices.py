@@ -122,10 +122,16 @@ def test_gripper_grasp_release_and_delivery():
         # Carry it over the delivery target, 1 cm above the table, and open.
         T_put = T.copy()
         T_put[:3, 3] = [w.delivery_xy_m[0], w.delivery_xy_m[1], T[2, 3] - w.truth().T_base_object[2, 3] + 0.01]
-        q_put = ik_home_branch(T_put)
-        w.set_arm_target(q_put)
-        assert _wait(lambda: np.abs(w.arm_joints() - q_put).max() < 1e-6, 10.0)
-        assert w.grip_state().touch_l  # still held after the move
+        # In short Cartesian steps, as the control thread would move it: one joint-space jump of
+        # the whole way swings a 6 g cup out of the fingers.
+        T_from = T_back.copy()
+        for s in np.linspace(0.0, 1.0, 16)[1:]:
+            T_step = T_put.copy()
+            T_step[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_put[:3, 3]
+            q_step = ik_home_branch(T_step)
+            w.set_arm_target(q_step)
+            assert _wait(lambda: np.abs(w.arm_joints() - q_step).max() < 1e-6, 10.0)
+        assert w.object_state()["in_gripper"]  # still held after the move
         gripper.open()
         w.set_arm_target(ik_home_branch(translate_along_z(T_put, -0.1)))
         t_open = w.trial_time()
@@ -180,7 +186,8 @@ def test_build_sim_cell():
     cell = build_sim_cell(cfg, object_name="bottle", filled=True, location=2, style="sway", seed=3)
     try:
         setup = cell.scene.begin_trial(1)
-        assert (setup.object, setup.filled, setup.location, setup.style, setup.seed) == ("bottle", True, 2, "sway", 4)
+        # build_sim_cell takes the 0-based index; the records name locations 1-based, as the CLI does.
+        assert (setup.object, setup.filled, setup.location, setup.style, setup.seed) == ("bottle", True, 3, "sway", 4)
         assert [c.name for c in cell.cameras] == ["left", "right"]
         assert cell.cameras[0].calibration.width == cfg.cameras.views[0].width
         assert cell.backend.period_s == pytest.approx(1 / 125.0)
