@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recording", metavar="PATH", help="recording folder or RealSense file for --dry-run")
     p.add_argument("--trials", type=int, metavar="N", help="number of handovers (default: run.trials)")
     p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<UTC time>/)")
+    p.add_argument("--viz", action="store_true", help="stream images, masks, clouds, grasps and the arm to the rerun "
+                                                       "viewer (the optional extra: pip install -e '.[viz]')")
+    p.add_argument("--viz-save", metavar="FILE.rrd", help="write the live view to an .rrd file to open later")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("sim", help="closed-loop handovers in the MuJoCo cell")
@@ -110,7 +113,8 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
     out_dir = _run_folder(args, cfg)
     handler = add_file_log(out_dir / "run.log")
     try:
-        code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run", dry_run=args.dry_run)
+        code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run", dry_run=args.dry_run,
+                                     viz=args.viz or bool(args.viz_save), viz_save=args.viz_save)
     finally:
         logging.getLogger().removeHandler(handler)
         handler.close()
