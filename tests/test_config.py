@@ -20,14 +20,14 @@ def write(tmp_path: Path, data: dict) -> Path:
 
 def test_default_and_lab_configs_load() -> None:
     default = load_config(ROOT / "config" / "default.yaml")
-    assert default.robot.type == "sim" and default.cameras.type == "scripted"
+    assert default.robot.type == "sim" and default.cameras.type == "sim" and default.perception.type == "sim"
     lab = load_config(ROOT / "config" / "lab.yaml")
     assert lab.robot.type == "ur_rtde" and lab.gripper.type == "robotiq_urcap"
     assert lab.task.standoff_m == pytest.approx(0.15) and lab.task.no_object_timeout_s == pytest.approx(10.0)
 
 
 def test_no_path_means_the_embedded_default() -> None:
-    assert load_config().cameras.type == "scripted"
+    assert load_config().cameras.type == "sim"
 
 
 def test_unknown_key_names_file_path_and_allowed_keys(tmp_path: Path) -> None:

@@ -36,7 +36,8 @@ class OrderedGripper(FakeGripper):
 
 
 def make_runtime(tmp_path: Path, order: list[str], **scripted_kw) -> tuple[Runtime, FakeArm, RunRecords]:
-    cfg = load_config(None, ["task.no_object_timeout_s=1.0", "scripted.delay_s=0.1"])
+    cfg = load_config(None, ["task.no_object_timeout_s=1.0", "scripted.delay_s=0.1", "cameras.type=scripted",
+                             "perception.type=scripted"])
     cfg = cfg.model_copy(update={"scripted": cfg.scripted.model_copy(update=scripted_kw)})
     arm = FakeArm(pose_from_vector(cfg.task.home_pose), speed_mps=1.5)
     arm.close = lambda: order.append("arm")  # type: ignore[method-assign]
@@ -90,7 +91,8 @@ def test_stop_request_mid_trial_stops_the_arm_first_and_keeps_records(tmp_path: 
 def test_sigterm_to_the_process_exits_1_with_records(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "handover", "run", "--out", str(out), "--set",
-                             "scripted.behaviour=never"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             "scripted.behaviour=never", "--set", "cameras.type=scripted", "--set",
+                             "perception.type=scripted"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and not (out / "events.jsonl").exists():
