@@ -109,6 +109,23 @@ perception:
     min_points: 10               # fewer points: no reconstruction (count)
     depth_min_m: 0.1             # depth baseline: nearest depth used (m)
     depth_max_m: 3.0             # depth baseline: farthest depth used (m)
+    stereoho:                    # type stereoho; the checkpoint carries its own sizes and must agree
+      grid: 128                  # T-SDF resolution per side (voxels)
+      patch: 16                  # voxels per patch side (latent cells = grid / patch)
+      truncation_m: 0.02         # T-SDF truncation (m)
+      codebook_size: 256         # codes per codebook, C (the paper: 512)
+      embed_dim: 128             # code size, S
+      vqvae_channels: 64         # widest 3D conv of the patch encoder and decoder (channels)
+      backbone_width: 64         # ResNet-18 base width (64: loads ImageNet weights)
+      crop_px: 256               # square 4-channel crops: masked RGB + object mask (px)
+      crop_pad: 1.3              # crop side = this x the hand+object box's longer side (x)
+      head_channels: 128         # 3D prediction head width (channels)
+      head_blocks: 2             # 3D residual blocks per head (count)
+      head_attention: true       # one self-attention block over the latent cells (bool)
+      query_grid: 40             # T-SDF sampled on this many points per side at inference (count)
+      surface_m: 0.01            # |T-SDF| below this is surface (m; the paper: 1 cm)
+      dtype: float32             # float32 | bfloat16 | float16 (CUDA autocast)
+      max_points: 0              # points per part kept after the threshold; 0: all (count)
   grasps:
     num_candidates: 200          # grasp candidates per plan (count; the paper: 200)
     max_width_m: 0.085           # gripper opening (m; Robotiq 2F-85)

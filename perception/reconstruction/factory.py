@@ -15,10 +15,11 @@ class BackendUnavailableError(NotImplementedError):
 
 
 def make_reconstructor(cfg: ReconstructionConfig) -> Reconstructor:
-    """A reconstructor for ``cfg.type``. Builds its voxel grid (~10 ms); loads no weights.
+    """A reconstructor for ``cfg.type``. Builds its voxel grid (~10 ms) or, for ``stereoho``, loads
+    the checkpoint ``cfg.weights`` (raises ``perception.stereoho.CheckpointError``, an ``InputError``,
+    for a missing or unfitting checkpoint).
 
-    Raises ``BackendUnavailableError`` for ``stereoho`` (not available yet) and ``ValueError`` for
-    an unknown type.
+    Raises ``ValueError`` for an unknown type.
     """
     if cfg.type == "visual_hull":
         from perception.reconstruction.visual_hull import VisualHullReconstructor
@@ -29,8 +30,7 @@ def make_reconstructor(cfg: ReconstructionConfig) -> Reconstructor:
 
         return DepthReconstructor(cfg)
     if cfg.type == "stereoho":
-        raise BackendUnavailableError(
-            "perception.reconstruction.type: 'stereoho' is not available yet; "
-            "use 'visual_hull' (masks only) or 'depth' (cameras with depth)"
-        )
+        from perception.stereoho.backend import StereoHOReconstructor
+
+        return StereoHOReconstructor(cfg)
     raise ValueError(f"perception.reconstruction.type: unknown backend {cfg.type!r} (allowed: visual_hull, depth, stereoho)")

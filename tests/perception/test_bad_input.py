@@ -102,7 +102,8 @@ def test_wrong_depth_size_is_an_input_error(cup_scene: Scene) -> None:
 def test_factory_backends() -> None:
     assert make_reconstructor(ReconstructionConfig(type="visual_hull")).name == "visual_hull"
     assert make_reconstructor(ReconstructionConfig(type="depth")).name == "depth"
-    with pytest.raises(BackendUnavailableError, match=r"perception\.reconstruction\.type: 'stereoho' is not available yet"):
+    # stereoho is a real backend: without a checkpoint it says which key to set.
+    with pytest.raises(Exception, match=r"perception\.reconstruction\.weights"):
         make_reconstructor(ReconstructionConfig(type="stereoho"))
 
 

@@ -1,0 +1,79 @@
+"""The ``stereoho`` backend of the reconstruction interface.
+
+Loads a ``kind: model`` checkpoint (``perception.reconstruction.weights``) once, runs on
+``perception.reconstruction.device`` (bf16 / fp16 autocast on CUDA per ``stereoho.dtype``) under
+``torch.inference_mode``. Per frame: every view's crop around its hand-or-object masks, the latent
+cells projected through the wrist pose, the views' code distributions fused, the T-SDF decoded and
+thresholded on the query grid, then the shared ``postprocess.finish`` (mask outlier removal,
+convex-hull IoU quality, minimum size) like every other backend.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from handover.types import Observation, StereoFrame
+from perception.config import ReconstructionConfig
+from perception.reconstruction.base import (
+    ReconstructionInputError,
+    ReconstructionResult,
+    Reconstructor,
+    gather_views,
+    wrist_pose,
+)
+from perception.reconstruction.postprocess import finish
+from perception.stereoho.inference import Predictor, load_model, prepare_view
+from perception.stereoho.model import ModelConfig
+
+logger = logging.getLogger(__name__)
+
+
+class StereoHOReconstructor(Reconstructor):
+    """StereoHO from a checkpoint. ~0.1-1 s per stereo pair on a CPU at the authors' sizes (see the benchmark)."""
+
+    name = "stereoho"
+
+    def __init__(self, cfg: ReconstructionConfig) -> None:
+        self.cfg = cfg
+        expected = ModelConfig.from_section(cfg.stereoho, cfg.cube_m)
+        model = load_model(cfg.weights, expected=expected)
+        s = cfg.stereoho
+        self.predictor = Predictor(model, device=cfg.device, dtype=s.dtype, query_grid=s.query_grid,
+                                   surface_m=s.surface_m, max_points=s.max_points)
+        self.model_cfg = model.cfg
+        n_params = sum(p.numel() for p in model.parameters())
+        logger.info("StereoHO %s: %.1fM parameters on %s (%s), %d^3 T-SDF, %d^3 latent, codebook %dx%d",
+                    cfg.weights, n_params / 1e6, cfg.device, s.dtype, model.cfg.grid, model.cfg.latent,
+                    model.cfg.codebook_size, model.cfg.embed_dim)
+
+    def reconstruct(self, frame: StereoFrame, obs: Observation) -> ReconstructionResult:
+        views, reason = gather_views(frame, obs)
+        if not views:
+            return ReconstructionResult.empty(reason)
+        T_base_wrist, reason = wrist_pose(obs)
+        if T_base_wrist is None:
+            return ReconstructionResult.empty(reason)
+        images = {f.camera: f.image for f in frame.frames}
+        inputs = []
+        for v in views:
+            image = images.get(v.camera)
+            if image is None:
+                raise ReconstructionInputError(f"view {v.camera!r} has no image in the stereo frame")
+            if tuple(image.shape[:2]) != (v.calib.height, v.calib.width) or image.ndim != 3:
+                raise ReconstructionInputError(
+                    f"camera {v.camera!r}: image has shape {tuple(image.shape)}, expected "
+                    f"({v.calib.height}, {v.calib.width}, 3) (the calibration's height x width)"
+                )
+            t = prepare_view(self.model_cfg, np.ascontiguousarray(image, dtype=np.uint8), v.hand_mask, v.object_mask,
+                             v.calib, T_base_wrist, self.predictor.cells)
+            if t is None:  # gather_views guarantees masks; kept for safety
+                return ReconstructionResult.empty(f"camera {v.camera!r}: no mask to crop around")
+            inputs.append(t)
+        points = self.predictor.predict(inputs)
+        return finish(views, T_base_wrist, points["hand"], points["object"], t_s=frame.t_s, backend=self.name,
+                      min_points=self.cfg.min_points)
+
+
+__all__ = ["StereoHOReconstructor"]

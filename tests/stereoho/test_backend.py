@@ -1,0 +1,119 @@
+"""The stereoho backend on a synthetic stereo frame: crops, model, the shared finish(), errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from handover.errors import InputError
+from handover.types import Reconstruction
+from perception.geometry_utils import T_cam_frame, pixel_indices, project_points
+from perception.reconstruction import make_reconstructor
+from perception.reconstruction import postprocess
+from perception.stereoho import backend as backend_mod
+from perception.stereoho.backend import StereoHOReconstructor
+from perception.stereoho.checkpoint import save_checkpoint
+from perception.stereoho.geometry import crop_box, grid_points, make_crop
+from perception.stereoho.inference import Predictor
+from perception.stereoho.model import StereoHO
+from perception.stereoho.synthetic import tsdf_of
+
+
+@pytest.fixture()
+def weights(tmp_path, tiny_cfg):
+    torch.manual_seed(0)
+    model = StereoHO(tiny_cfg)
+    return str(save_checkpoint(tmp_path / "stereoho.pt", kind="model", model_config=tiny_cfg, state_dict=model.state_dict()))
+
+
+def test_factory_builds_the_backend_and_it_runs_through_finish(weights, tiny_rec_cfg, scene, monkeypatch) -> None:
+    calls = []
+    real_finish = postprocess.finish
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs["backend"])
+        return real_finish(*args, **kwargs)
+
+    monkeypatch.setattr(backend_mod, "finish", spy)
+    rec = make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": weights, "min_points": 4}))
+    assert isinstance(rec, StereoHOReconstructor)
+    result = rec.reconstruct(scene.frame(), scene.observation())
+    assert calls == ["stereoho"]
+    # An untrained model: either a reconstruction or an empty result that says why (too few points).
+    assert result.ok or "after mask outlier removal" in result.reason
+
+
+def test_exact_tsdfs_give_a_good_reconstruction(weights, tiny_rec_cfg, tiny_cfg, scene, monkeypatch) -> None:
+    """With the model's T-SDF replaced by the exact one, the backend's plumbing must give a near-perfect cloud."""
+    exact = {"hand": torch.from_numpy(tsdf_of(scene.hand, tiny_cfg)), "object": torch.from_numpy(tsdf_of(scene.object, tiny_cfg))}
+    monkeypatch.setattr(Predictor, "tsdf", lambda self, views: exact)
+    rec = make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": weights}))
+    result = rec.reconstruct(scene.frame(t_s=1.5), scene.observation(t_s=1.5))
+    assert result.ok, result.reason
+    r = result.reconstruction
+    assert isinstance(r, Reconstruction) and r.backend == "stereoho" and r.t_s == 1.5
+    assert set(r.ious) == {"cam0/hand", "cam0/object", "cam1/hand", "cam1/object"}
+    assert r.quality / 4 > 0.5, r.ious
+    # finish() removed every point outside the masks: all hand points project into every hand mask.
+    for calib, hm in zip(scene.calibs, scene.hand_masks):
+        uv, front = project_points(calib, T_cam_frame(calib, scene.T_base_wrist), r.hand_points_wrist)
+        idx, inside = pixel_indices(uv, front, calib.width, calib.height)
+        assert np.all(inside & hm.ravel()[idx])
+    # and the points are on the true surfaces (query grid of 1 cm, |s| < 8 mm).
+    assert np.abs(scene.hand.sdf(r.hand_points_wrist)).max() < 0.01
+    assert np.abs(scene.object.sdf(r.object_points_wrist)).max() < 0.01
+
+
+def test_one_view_and_three_views(weights, tiny_rec_cfg, tiny_cfg) -> None:
+    from perception.stereoho.synthetic import make_scene
+
+    sc = make_scene(np.random.default_rng(5), views=3, width=160, height=120)
+    rec = make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": weights, "min_points": 4}))
+    pred = rec.predictor
+    seen = []
+    real = Predictor.tsdf
+
+    def count(self, views):
+        seen.append(len(views))
+        return real(self, views)
+
+    Predictor.tsdf = count
+    try:
+        rec.reconstruct(sc.frame(), sc.observation())
+        obs1 = sc.observation()
+        obs1 = type(obs1)(frame_index=0, t_s=0.0, views=obs1.views[:1], valid=True, T_base_wrist=sc.T_base_wrist)
+        rec.reconstruct(sc.frame(), obs1)
+    finally:
+        Predictor.tsdf = real
+    assert seen == [3, 1]
+    assert pred.device.type == "cpu"
+
+
+def test_no_wrist_pose_and_cuda_without_a_gpu(weights, tiny_rec_cfg, scene) -> None:
+    rec = make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": weights}))
+    obs = scene.observation()
+    bare = type(obs)(frame_index=0, t_s=0.0, views=tuple(type(v)(camera=v.camera, hand_mask=v.hand_mask,
+                     object_mask=v.object_mask) for v in obs.views))
+    result = rec.reconstruct(scene.frame(), bare)
+    assert not result.ok and "wrist pose" in result.reason
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match=r"perception\.reconstruction\.device is 'cuda'"):
+            make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": weights, "device": "cuda"}))
+
+
+def test_crop_transform_maps_projected_points_into_the_crop(scene, tiny_cfg) -> None:
+    calib, hm, om = scene.calibs[0], scene.hand_masks[0], scene.object_masks[0]
+    box = crop_box(hm, om, pad=1.3, out_px=64)
+    crop = make_crop(scene.images[0], hm, om, box)
+    # Object-mask pixels (source) land on object-mask pixels of the crop's 4th channel.
+    vs, us = np.nonzero(om)
+    uvh = np.stack([us, vs, np.ones_like(us)], axis=1).astype(float) @ box.A.T
+    cu, cv = np.rint(uvh[:, 0]).astype(int), np.rint(uvh[:, 1]).astype(int)
+    ok = (cu >= 0) & (cu < 64) & (cv >= 0) & (cv < 64)
+    assert ok.all()
+    assert crop[3, cv, cu].mean() > 0.8
+    # The box is square around both masks, padded.
+    ys, xs = np.nonzero(hm | om)
+    assert box.side_px == pytest.approx(1.3 * max(xs.ptp() + 1, ys.ptp() + 1))
+    assert grid_points(0.32, 4).shape == (64, 3)
