@@ -25,7 +25,7 @@ import numpy as np
 from control.errors import HardwareError
 from control.interface import Arm, Gripper
 from handover.config import HandoverConfig
-from handover.errors import ExitCode, NotAvailableError
+from handover.errors import ExitCode, InputError, NotAvailableError
 from handover.fsm import HandoverTask, TrialOutcome
 from handover.latest import Latest
 from handover.records import RunRecords, TrialRecord
@@ -299,8 +299,10 @@ class Runtime:
                 if outcome.outcome != "delivered":
                     code = ExitCode.TASK_FAILED
             if self._camera_error is not None:
-                raise HardwareError(str(self._camera_error)) if not isinstance(
-                    self._camera_error, HardwareError) else self._camera_error
+                err = self._camera_error
+                # A bad recording (undecodable frame) is bad input (exit 2); anything else from a
+                # camera is the device (exit 3).
+                raise err if isinstance(err, (HardwareError, InputError)) else HardwareError(str(err))
         finally:
             for t in helpers:
                 t.cancel()

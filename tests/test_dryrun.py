@@ -55,3 +55,21 @@ def test_dry_run_with_a_missing_recording_is_exit_2(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "handover", "run", "--dry-run", "--recording", str(tmp_path / "nope"),
                         "--out", str(tmp_path / "run")], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_frame_that_cannot_be_decoded_mid_run_is_exit_2_and_keeps_the_records(tmp_path: Path) -> None:
+    calibs = [make_calib("left", np.array([0.0, 0.8, 0.7]), width=320, height=180, f=230.0),
+              make_calib("right", np.array([0.0, -0.8, 0.7]), width=320, height=180, f=230.0)]
+    cams = [ArrayCamera(c, [scene(320, 180, palm_px=40.0, seed=i)[0] for i in range(6)]) for c in calibs]
+    cfg = CamerasConfig(views=[CameraConfig(name=c.name, width=320, height=180) for c in calibs], record_format="png")
+    rec = tmp_path / "rec"
+    record(cfg, rec, seconds=10.0, cameras=cams)
+    frames = sorted(p for p in rec.rglob("*.png") if "left" in str(p.relative_to(rec)))
+    frames[3].write_bytes(b"not a png")
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "handover", "run", "--dry-run", "--recording", str(rec), "--out",
+                        str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr and "cannot be decoded" in r.stderr
+    assert len((out / "observations.jsonl").read_text().splitlines()) >= 1
+    assert (out / "summary.json").is_file()
