@@ -29,7 +29,7 @@ task:
   trial_timeout_s: 60.0          # a whole trial's time limit, waiting to release (s)
   delivery_pose: [0.45, -0.45, 0.20, 0.0, 3.1416, 0.0]   # where the object is put down (UR pose vector)
   keep_grasp_orientation: true   # deliver with the orientation it was grasped in (only the position above is used)
-  place_clearance_m: 0.01        # put the object's lowest reconstructed point this far above the table (m)
+  place_clearance_m: 0.03        # put the object's lowest reconstructed point this far above the table (m)
   table_z_m: 0.0                 # table top height in the base frame (m)
   home_pose: [0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092]   # where the arm waits and returns to (UR pose vector)
   retract_lift_m: 0.05           # the retract goes back to the standoff and up by this (m)
