@@ -359,6 +359,9 @@ class Runtime:
                 trial=index, object=setup.object if setup else "", filled=bool(setup and setup.filled),
                 location=setup.location if setup else None, style=setup.style if setup else "",
                 seed=setup.seed if setup else self.cfg.run.seed + index, outcome="failed", failure=str(exc),
+                # A trial ended by a fault scores as not delivered (and as not grasped, unless it was).
+                scores=score_trial(grasped=task.outcome.grasped, delivered=False, t_s=None, d_mm=None,
+                                   filled=bool(setup and setup.filled)).as_dict(),
                 phases_s=task.outcome.phases_s, grasp_attempts=task.outcome.grasp_attempts))
             raise
         self.records.add_trial(self._trial_record(index, outcome, setup))
