@@ -20,5 +20,6 @@ robot:
 gripper:
   type: sim
 sim:
-  object: small_white_cup
+  object: red_cup           # delivered in every empty-hold configuration of the full benchmark runs
+  location: 1               # index into sim.locations_m (0-based): handover location 2, in front of the arm
   style: hold

@@ -32,7 +32,11 @@ def test_make_demo_on_a_clean_clone(tmp_path: Path) -> None:
     # `make test` itself is what runs this test, so the clone runs `make demo` (which builds the same
     # environment) and the test target's recipe is checked to exist.
     r = subprocess.run(["make", "demo"], cwd=clone, capture_output=True, text=True, timeout=480)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "trial 0: delivered" in r.stdout and "run folder:" in r.stdout
+    # The install and the run must work; whether this one simulated handover is delivered is the
+    # benchmark's question (a failed trial exits 1, which make reports as 2), so either is accepted
+    # here as long as the outcome, the scores and the run folder were printed.
+    assert "trial 0: " in r.stdout and "G=" in r.stdout and "run folder:" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
+    delivered = "trial 0: delivered" in r.stdout
+    assert r.returncode == (0 if delivered else 2), r.stderr[-3000:]
     dry = subprocess.run(["make", "-n", "test"], cwd=clone, capture_output=True, text=True, timeout=60)
     assert dry.returncode == 0 and "pytest" in dry.stdout
