@@ -59,7 +59,6 @@ class Cell:
     cameras: list[Camera]
     perceiver: Perceiver
     scene: Scene | None = None  # the scripted or simulated scene; a real cell has none
-    started: list[str] = field(default_factory=list)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -134,7 +133,6 @@ class Runtime:
         self._gripper_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gripper")
         self._stop = asyncio.Event()
         self._stop_reason = ""
-        self._ended_cameras: set[str] = set()
         self._shutting_down = False
         self._pending: list[asyncio.Task[None]] = []  # strong references to fire-and-forget tasks
         self._camera_error: BaseException | None = None
@@ -153,12 +151,9 @@ class Runtime:
         cell = self.cell
         # The arm first: without a control thread nothing else is worth starting.
         await asyncio.to_thread(cell.arm.start)
-        cell.started.append("arm")
         await loop.run_in_executor(self._gripper_pool, cell.gripper.activate)
-        cell.started.append("gripper")
         for cam in cell.cameras:
             await asyncio.to_thread(cam.open)
-            cell.started.append(f"camera:{cam.name}")
 
         def on_frame(frame: CameraFrame) -> None:
             if not self.lossless:
@@ -204,7 +199,6 @@ class Runtime:
             self.sync.unmatched += 1
 
     def _camera_ended(self, name: str, error: BaseException | None) -> None:
-        self._ended_cameras.add(name)
         if self._shutting_down:
             return
         if error is not None and self._camera_error is None:

@@ -15,8 +15,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from handover.config import ConfigError, HandoverConfig, default_config_path, load_config
-from handover.errors import ExitCode, InputError, NotAvailableError, exit_code_for
+from handover.errors import ExitCode, InputError, exit_code_for
 from handover.logs import add_file_log, setup_logging
+from handover.records import RunRecords
 
 log = logging.getLogger("handover")
 
@@ -83,12 +84,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _not_yet(command: str, what: str) -> Callable[[argparse.Namespace], ExitCode]:
-    def run(args: argparse.Namespace) -> ExitCode:
-        raise NotAvailableError(f"'handover {command}' is not available yet: {what} is not part of this release")
-    return run
-
-
 def _load(args: argparse.Namespace) -> HandoverConfig:
     cfg = load_config(args.config, args.overrides)
     level = args.log_level or cfg.run.log_level
@@ -134,8 +129,6 @@ def _run_folder(args: argparse.Namespace, cfg: HandoverConfig) -> Path:
 
 
 def cmd_sim(args: argparse.Namespace) -> ExitCode:
-    from handover.records import RunRecords
-    from handover.report import write_plots, write_report
     from handover.simrun import TrialSpec, run_trials, validate_object
 
     cfg = _load(args)
@@ -150,18 +143,28 @@ def cmd_sim(args: argparse.Namespace) -> ExitCode:
                          None if sc.location is None else sc.location + 1),
                      style=args.style or sc.style)
     out_dir = _run_folder(args, cfg)
+    return _simulated_run(cfg, out_dir, "sim", "Simulated handovers",
+                          lambda records: run_trials(cfg, records, iter([(spec, seed)]), trials_each=trials,
+                                                     video_dir=out_dir if args.video else None))
+
+
+def _simulated_run(cfg: HandoverConfig, out_dir: Path, command: str, title: str,
+                   body: Callable[[RunRecords], ExitCode]) -> ExitCode:
+    """Run ``body`` with the run folder's log and records, then write the plots and the report."""
+    from handover.report import write_plots, write_report
+
     handler = add_file_log(out_dir / "run.log")
-    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or "sim")
+    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or command)
     try:
-        code = run_trials(cfg, records, iter([(spec, seed)]), trials_each=trials,
-                          video_dir=out_dir if args.video else None)
+        code = body(records)
     finally:
         records.close()
         logging.getLogger().removeHandler(handler)
         handler.close()
     write_plots(out_dir)
-    write_report(out_dir, title="Simulated handovers")
+    report = write_report(out_dir, title=title)
     _print_summary(out_dir)
+    print(f"report: {report}")
     return code
 
 
@@ -176,8 +179,6 @@ def _choices(text: str | None, allowed: tuple[str, ...], flag: str) -> tuple[str
 
 
 def cmd_bench(args: argparse.Namespace) -> ExitCode:
-    from handover.records import RunRecords
-    from handover.report import write_plots, write_report
     from handover.simrun import BENCH_STYLES, CONTAINERS, HOUSEHOLD, protocol, run_trials
 
     cfg = _load(args)
@@ -190,21 +191,11 @@ def cmd_bench(args: argparse.Namespace) -> ExitCode:
     specs = [s for s in protocol(objects, styles, locations) if ("filled" if s.filled else "empty") in fillings]
     seed = cfg.run.seed if args.seed is None else args.seed
     out_dir = _run_folder(args, cfg)
-    handler = add_file_log(out_dir / "run.log")
-    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or "bench")
     log.info("benchmark: %d configurations x %d trials", len(specs), args.trials_per_config)
-    try:
-        code = run_trials(cfg, records, iter([(s, seed + 1000 * i) for i, s in enumerate(specs)]),
-                          trials_each=args.trials_per_config, continue_on_fault=True)
-    finally:
-        records.close()
-        logging.getLogger().removeHandler(handler)
-        handler.close()
-    write_plots(out_dir)
-    report = write_report(out_dir, title="Simulated benchmark")
-    _print_summary(out_dir)
-    print(f"report: {report}")
-    return code
+    return _simulated_run(cfg, out_dir, "bench", "Simulated benchmark",
+                          lambda records: run_trials(cfg, records,
+                                                     iter([(s, seed + 1000 * i) for i, s in enumerate(specs)]),
+                                                     trials_each=args.trials_per_config, continue_on_fault=True))
 
 
 def _print_summary(out_dir: Path) -> None:

@@ -43,8 +43,6 @@ STATES = [
     "aborted",
     "stopped",
 ]
-# States in which the arm acts on perception results.
-TRACKING_STATES = ("approaching", "standoff", "grasping")
 # States from which a trial can still be aborted.
 ACTIVE_STATES = ["waiting_for_object", "approaching", "standoff", "grasping", "retracting", "delivering"]
 
