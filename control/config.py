@@ -78,7 +78,7 @@ class SafetyConfig(Section):
     workspace: WorkspaceBox = WorkspaceBox()
     # Overall TCP speed cap; ISO/TS 15066 guidance for transient contact with a hand is of this order.
     max_tcp_speed_mps: float = Field(default=0.6, gt=0, le=1.5)
-    # Within this distance of the nearest hand point the speed cap falls linearly ... (inside the
+    # Within this distance of the nearest hand point the speed cap falls along a braking curve ... (inside the
     # 0.15 m standoff, so the arm reaches the standoff at full speed and slows for the grasp)
     hand_slow_zone_m: float = Field(default=0.12, ge=0, le=1.0)
     # ... from this speed at the zone's edge (ISO 10218-1's reduced speed, 250 mm/s) ...

@@ -64,8 +64,11 @@ def hand_speed_cap_mps(
 ) -> float:
     """TCP speed cap at ``distance_m`` from the nearest hand point.
 
-    Inside ``slow_zone_m`` the cap falls linearly from ``slow_speed_mps`` at the zone's edge to
-    zero at ``stop_m``. Outside it is ``max_speed_mps``, or with ``brake_decel_mps2`` the speed
+    Inside ``slow_zone_m`` the cap falls from ``slow_speed_mps`` at the zone's edge to zero at
+    ``stop_m`` as a constant-deceleration braking curve, ``v = edge * sqrt((d - stop) / (zone - stop))``:
+    from anywhere in the zone the arm can stop before ``stop_m`` braking at
+    ``edge^2 / (2 (zone - stop))`` (0.31 m/s^2 with the defaults). A linear fall would also stop
+    it, but approaches ``stop_m`` asymptotically, so the last centimetres to a grasp took seconds. Outside it is ``max_speed_mps``, or with ``brake_decel_mps2`` the speed
     from which braking at that deceleration reaches ``slow_speed_mps`` at the zone's edge (so the
     arm arrives at the zone already slow). With ``near_hand_ok`` (the grasp pose itself) the cap
     does not fall below ``near_hand_speed_mps``.
@@ -79,7 +82,7 @@ def hand_speed_cap_mps(
     if slow_zone_m <= stop_m:
         cap = 0.0
     else:
-        cap = edge * (distance_m - stop_m) / (slow_zone_m - stop_m)
+        cap = edge * math.sqrt(max(0.0, distance_m - stop_m) / (slow_zone_m - stop_m))
     cap = max(0.0, min(edge, cap))
     if near_hand_ok:
         cap = max(cap, min(near_hand_speed_mps, edge))

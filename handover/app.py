@@ -358,8 +358,9 @@ class Runtime:
                                    filled=bool(setup and setup.filled)).as_dict(),
                 phases_s=task.outcome.phases_s, grasp_attempts=task.outcome.grasp_attempts))
             raise
-        self.records.add_trial(self._trial_record(index, outcome, setup))
-        self.records.event("trial_finished", trial=index, outcome=outcome.outcome, failure=outcome.failure,
+        record = self._trial_record(index, outcome, setup)
+        self.records.add_trial(record)
+        self.records.event("trial_finished", trial=index, outcome=record.outcome, failure=record.failure,
                            handover_t_s=outcome.t_s)
         return outcome
 
@@ -367,13 +368,19 @@ class Runtime:
         scene = self.cell.scene
         m = scene.trial_metrics() if scene is not None else TrialMetrics()
         filled = bool(setup and setup.filled)
-        scores = score_trial(grasped=out.grasped, delivered=out.delivered, t_s=out.t_s, d_mm=m.d_mm, filled=filled,
+        delivered, outcome, failure = out.delivered, out.outcome, out.failure
+        if delivered and m.placed is False:
+            # The arm let go at the delivery pose, but the scene sees the object lying elsewhere:
+            # it fell over or rolled away, which is not a delivery.
+            delivered, outcome = False, "dropped"
+            failure = "released at the delivery pose, but the object is not resting on the table (fell over or rolled)"
+        scores = score_trial(grasped=out.grasped, delivered=delivered, t_s=out.t_s, d_mm=m.d_mm, filled=filled,
                              delivered_mass_ratio=m.delivered_mass_ratio)
         return TrialRecord(
             trial=index, object=setup.object if setup else "", filled=filled,
             location=setup.location if setup else None, style=setup.style if setup else "",
-            seed=setup.seed if setup else self.cfg.run.seed + index, outcome=out.outcome, failure=out.failure,
-            t_s=out.t_s, d_mm=m.d_mm if out.delivered else None, scores=scores.as_dict(),
+            seed=setup.seed if setup else self.cfg.run.seed + index, outcome=outcome, failure=failure,
+            t_s=out.t_s, d_mm=m.d_mm if delivered else None, scores=scores.as_dict(),
             hand_contacts=m.hand_contacts, min_hand_clearance_m=m.min_hand_clearance_m, phases_s=out.phases_s,
             grasp_attempts=out.grasp_attempts,
         )

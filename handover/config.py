@@ -75,9 +75,10 @@ class TaskConfig(Section):
     keep_grasp_orientation: bool = True
     # With the held object's reconstruction, the TCP goes down until the object's lowest point is
     # this far above the table top at table_z_m (base frame), instead of delivery_pose's height.
-    # 3 cm: the reconstruction misses the foot the palm hides (1-2 cm), and a real foot that meets
-    # the table on the way down tips the object over when the fingers open; a short drop does not.
-    place_clearance_m: float = Field(default=0.03, ge=0, le=0.3)
+    # 1 cm: the visual hull reaches below the true foot (no camera sees under the object, so the
+    # hull extends down to where the palm cuts it), so the real drop is this or a little more;
+    # in the sim, 3 cm plus that overshoot tipped one delivered container in four over.
+    place_clearance_m: float = Field(default=0.01, ge=0, le=0.3)
     table_z_m: float = Field(default=0.0, ge=-1.0, le=1.0)
     # Where the arm waits and returns to (TCP pose, UR pose vector, base frame).
     home_pose: PoseVec = Field(default=[0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092], min_length=6, max_length=6)

@@ -61,6 +61,8 @@ TRANSITIONS: list[dict[str, Any]] = [
     {"trigger": "safety_stop", "source": [s for s in STATES if s not in ("done", "stopped")], "dest": "stopped"},
 ]
 
+# States in which the fingers are at (or around) the object: leaving one for home backs out first.
+ENGAGED_STATES = ("standoff", "grasping", "retracting", "delivering")
 # A closed gripper narrower than this holds nothing (the 2F-85 pads touch at about 0 mm).
 MIN_HELD_WIDTH_M = 0.004
 # Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
@@ -158,12 +160,18 @@ class HandoverTask:
         self._last_target: HandoverTarget | None = None
         self._object_below_tcp_m: float | None = None
         self._last_arm_sample_s = -float("inf")
+        self._fingers_engaged = False
+        self._home_waypoints: list[Mat4] = []
 
     async def _after_state_change(self, event: Any) -> None:
         now = self.clock()
         src = event.transition.source
         self.outcome.phases_s[src] = self.outcome.phases_s.get(src, 0.0) + (now - self._state_since_s)
         self._state_since_s = now
+        if src in ENGAGED_STATES:
+            self._fingers_engaged = True
+        elif src in ("waiting_for_object", "approaching"):
+            self._fingers_engaged = False
         reason = event.kwargs.get("reason", "")
         self.records.event("transition", src=src, dst=self.state, trigger=event.event.name, reason=reason)
         log.info("%s -> %s (%s)%s", src, self.state, event.event.name, f": {reason}" if reason else "")
@@ -176,7 +184,10 @@ class HandoverTask:
         self._approach_start_s = self.clock()
 
     def on_enter_standoff(self, event: Any) -> None:
-        self._stable_since_s = None
+        if event.transition.source != "approaching":
+            self._stable_since_s = None  # a missed grasp: the target must prove still again
+        # From the approach the stability timer carries over: a person who has held still while
+        # the arm came is not made to hold still for stable_time_s more at the standoff.
 
     def on_enter_retracting(self, event: Any) -> None:
         # Back to the standoff distance along the approach axis (the paper), then a little up.
@@ -196,7 +207,15 @@ class HandoverTask:
 
     def on_enter_homing(self, event: Any) -> None:
         self.arm.set_hand_points(None, self.clock())
-        self._command_move(self.home_T)
+        self._home_waypoints = [self.home_T]
+        if self._fingers_engaged:
+            # The fingers are around an object (just released on the table, or in the person's
+            # hand after an abort): back out along the approach axis first, then go home. A straight
+            # line home swept the open fingers sideways through the object and tipped it over.
+            T = translate_along_z(self.arm.state().T_base_tcp, -self.cfg.standoff_m)
+            T[2, 3] += self.cfg.retract_lift_m
+            self._home_waypoints.insert(0, T)
+        self._command_move(self._home_waypoints.pop(0))
 
     def on_enter_aborted(self, event: Any) -> None:
         self._abort_reason = event.kwargs.get("reason", "aborted")
@@ -355,6 +374,10 @@ class HandoverTask:
         if tgt is None or tgt.T_base_standoff is None:
             return
         sent = self.arm.set_target(tgt.T_base_standoff, stamp_s=tgt.t_s, v_base_mps=tgt.v_base_mps, tracking=True)
+        if self._speed_mps > self.cfg.stable_speed_mps:
+            self._stable_since_s = None
+        elif self._stable_since_s is None:
+            self._stable_since_s = now
         if self._near(arm.T_base_tcp, sent, self.cfg.reach_pos_tol_m, self.cfg.reach_rot_tol_rad) and \
                 self._near(sent, tgt.T_base_standoff, 1e-3, 1e-2):
             await self.reached_standoff(reason="at the standoff pose")
@@ -399,15 +422,23 @@ class HandoverTask:
         if self._time_in_state(now) > self.cfg.grasp_timeout_s and not self.gripper_busy:
             await self.abort(reason=f"grasp not reached within {self.cfg.grasp_timeout_s:.0f} s")
             return
+        if self.gripper_busy and self._grip_kind == "grasp":
+            # The fingers are closing: the arm stays where it was when they started. Tracking the
+            # wrist now would carry the object after the person's hand once they let go (seen in
+            # the sim: the arm followed the withdrawing hand and pulled the object out of the
+            # fingers); the person has stopped moving by then and the fingers centre the object.
+            return
         tgt = await self._tracked_target(now)
         if tgt is None or tgt.T_base_grasp is None:
             return
-        # Closed loop: the grasp follows the hand with every perception result, also while closing.
+        # Closed loop: the grasp follows the hand with every perception result until the fingers close.
         self.arm.set_target(tgt.T_base_grasp, stamp_s=tgt.t_s, v_base_mps=tgt.v_base_mps, tracking=True,
                             near_hand_ok=True)
         if not self.gripper_busy and self._near(arm.T_base_tcp, tgt.T_base_grasp, self.cfg.grasp_pos_tol_m,
                                                  self.cfg.grasp_rot_tol_rad):
             self.outcome.grasp_attempts += 1
+            # The last grasp pose, not tracked: the arm finishes the last few mm and stays there.
+            self.arm.set_target(tgt.T_base_grasp, stamp_s=tgt.t_s, tracking=False, near_hand_ok=True)
             self._start_grip("grasp")
 
     async def _arrived(self, now: float, arm: ArmState, *, settle: bool = True) -> bool:
@@ -448,6 +479,11 @@ class HandoverTask:
 
     async def _step_homing(self, now: float, arm: ArmState) -> None:
         self._grip_done()
+        if self._home_waypoints:
+            # A waypoint: passing it is enough (the arm need not stop), as for the retract.
+            if await self._arrived(now, arm, settle=False):
+                self._command_move(self._home_waypoints.pop(0))
+            return
         if await self._arrived(now, arm) and not self.gripper_busy:
             await self.homed(reason="at home")
 

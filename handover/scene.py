@@ -26,6 +26,9 @@ class TrialMetrics:
     min_hand_clearance_m: float | None = None  # nearest robot-hand distance before the grasp
     delivered_mass_ratio: float | None = None  # filled containers: mass delivered / mass handed over
     upright: bool | None = None  # the delivered object stands upright
+    # After a release at the delivery pose: the object rests on the table (False: it fell over,
+    # rolled or fell off). A release that leaves it anywhere else is not a delivery.
+    placed: bool | None = None
 
 
 class Scene(Protocol):

@@ -161,16 +161,28 @@ class ReconstructionConfig(Section):
     reset_after_failures: int = Field(default=10, ge=1, le=1000)
     weights: str = ""  # StereoHO checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
-    # Visual hull: the hand occludes the object in some view, which leaves holes in the object mask.
-    # True: an object voxel needs the hand-or-object mask in every view and the object mask in at
-    # least one (occlusion-aware carving); False: the object mask in every view (plain carving,
-    # which cuts away the object behind the fingers).
+    # Visual hull: the hand occludes the object in some view (and the object the hand), which
+    # leaves holes in each mask. True: an object (hand) voxel needs the hand-or-object mask in every
+    # view and the object (hand) mask in at least one (occlusion-aware carving); False: its own
+    # mask in every view (plain carving, which cuts away the object behind the fingers and the
+    # fingers behind the object).
     occlusion_aware: bool = True
     # A reconstruction with fewer hand or object points than this (after outlier removal) is empty.
     min_points: int = Field(default=10, ge=4, le=100000)
-    # Depth backend: readings outside this range are sensor noise (D435i: ~0.1 m min range).
+    # Depth backend and visual-hull depth carving: readings outside this range are sensor noise
+    # (D435i: ~0.1 m min range).
     depth_min_m: float = Field(default=0.1, ge=0.0, le=2.0)
     depth_max_m: float = Field(default=3.0, gt=0.1, le=20.0)
+    # Visual hull with aligned depth: carve the free space in front of every reading that hits the
+    # hand or object (pixel in a mask, back-projection inside the cube) from both volumes. Two
+    # silhouettes alone leave a box ~3x too wide; no effect on views without depth.
+    depth_carving: bool = True
+    # A voxel is free only when its centre's camera z is this far in front of the reading: room
+    # for depth noise and for the reading being of the pixel's ray, not the centre's. Seen faces
+    # keep a shell of ~margin x cos(incidence): in the MuJoCo cell (exact depth, 1 cm voxels) the
+    # 7 cm tea box is graspable (< 7.5 cm) up to ~0.012; at 0.015 it is 9-10 cm wide. Raise it if
+    # a real sensor's noise punches holes in the hull.
+    depth_carve_margin_m: float = Field(default=0.011, gt=0.0, le=0.2)
     # StereoHO (type stereoho): model sizes and inference settings; weights and device above.
     stereoho: StereoHOConfig = StereoHOConfig()
 

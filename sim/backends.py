@@ -2,8 +2,9 @@
 
 ``MujocoRobotBackend`` is what ``control.servo.ServoArm`` drives each cycle (servo pose -> nearest
 IK branch -> the world's arm at the joint speed limit); ``MujocoGripper`` closes force-limited
-fingers until they stop; ``MujocoCamera`` renders RGB and the segmentation of one view at its
-frame rate and attaches the ground truth of the capture instant to each frame.
+fingers until they stop; ``MujocoCamera`` renders RGB, the segmentation and the aligned z-depth
+(a D435i that reads nothing on transparent objects) of one view at its frame rate and attaches the
+ground truth of the capture instant to each frame.
 """
 
 from __future__ import annotations
@@ -123,6 +124,11 @@ class MujocoGripper(Gripper):
                 stalled = still_since is not None and sim_t - still_since >= FINGER_STILL_S
                 if stalled and (not ramping or close):
                     break
+                if close and self.world.grip_locked:
+                    # Both pads press with (nearly) the set force: the fingers have stalled on the
+                    # object, as the 2F-85 reports it (the welded object's contacts jitter, so the
+                    # finger speed is no test of that).
+                    break
                 if self._clock() - t0 > self.cfg.timeout_s:
                     raise HardwareError(f"The simulated gripper did not stop within gripper.timeout_s "
                                         f"({self.cfg.timeout_s} s): check the MuJoCo world is running.")
@@ -146,17 +152,20 @@ class MujocoGripper(Gripper):
 
 
 class SegmentationRenderer:
-    """Offscreen RGB and segmentation of one MuJoCo camera from one scene copy.
+    """Offscreen RGB, segmentation and depth of one MuJoCo camera from one scene copy.
 
     ``capture`` copies the scene (``mjv_updateScene``) and the ground truth under the world lock;
-    ``render`` draws RGB and the per-geom id colours from that copy outside the lock. The GL context
-    is made in the calling thread and must be used and freed from it.
+    ``render`` draws RGB and the per-geom id colours from that copy outside the lock, and reads the
+    depth buffer of the segmentation pass (the same scene copy, so depth, masks and ground truth
+    are of one instant). The GL context is made in the calling thread and must be used and freed
+    from it.
     """
 
-    def __init__(self, world: World, calibration: CameraCalibration, *, rgb: bool = True) -> None:
+    def __init__(self, world: World, calibration: CameraCalibration, *, rgb: bool = True, depth: bool = True) -> None:
         self.world = world
         self.calibration = calibration
         self.rgb = rgb
+        self.depth = depth
         m = world.model
         self.width, self.height = calibration.width, calibration.height
         self._cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, calibration.name)
@@ -166,6 +175,10 @@ class SegmentationRenderer:
         self._gl.make_current()
         self._ctx = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+        # The standard depth map (0 at znear, 1 at zfar), set explicitly: _metric_depth inverts it.
+        self._ctx.readDepthMap = int(mujoco.mjtDepthMap.mjDEPTH_ZERONEAR)
+        self._znear_m = float(m.vis.map.znear * m.stat.extent)
+        self._zfar_m = float(m.vis.map.zfar * m.stat.extent)
         self._scene = mujoco.MjvScene(m, maxgeom=500)
         self._opt = mujoco.MjvOption()
         self._cam = mujoco.MjvCamera()
@@ -173,6 +186,7 @@ class SegmentationRenderer:
         self._cam.fixedcamid = self._cam_id
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         self._buf = np.empty((self.height, self.width, 3), np.uint8)
+        self._depth_buf = np.empty((self.height, self.width), np.float32)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
             self._scene.flags[flag] = 0
         self._lut_size = 1024
@@ -184,8 +198,13 @@ class SegmentationRenderer:
                                    mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
             return self.world.truth_locked()
 
-    def render(self) -> tuple[NDArray[np.uint8] | None, NDArray[np.uint8]]:
-        """(RGB image or None, labels HxW: 0 background, 1 hand, 2 object) of the last capture."""
+    def render(self) -> tuple[NDArray[np.uint8] | None, NDArray[np.uint8], NDArray[np.float32] | None]:
+        """(RGB image or None, labels HxW: 0 background, 1 hand, 2 object, depth or None) of the last capture.
+
+        The depth (float32 HxW, z along the optical axis in m, rows as the RGB) is 0 where there is
+        no reading: on geoms drawn with alpha < 1 (a D435i's projector pattern passes through
+        glass and clear plastic) and where nothing is drawn (beyond the far plane).
+        """
         self._gl.make_current()
         rgb = None
         if self.rgb:
@@ -197,23 +216,48 @@ class SegmentationRenderer:
         self._scene.flags[idc] = 1
         try:
             mujoco.mjr_render(self._rect, self._scene, self._ctx)
-            mujoco.mjr_readPixels(self._buf, None, self._rect, self._ctx)
+            # Depth from the segmentation pass: every geom is drawn opaque there, so the buffer
+            # holds the first surface along each pixel, the same one the labels name.
+            mujoco.mjr_readPixels(self._buf, self._depth_buf if self.depth else None, self._rect, self._ctx)
         finally:
             self._scene.flags[seg] = 0
             self._scene.flags[idc] = 0
         # Each drawn geom's colour encodes its segid + 1 (24 bits); map segid -> our label.
         lut = np.zeros(self._lut_size, np.uint8)
+        no_reading = np.zeros(self._lut_size, bool)
         label = self.world.geom_label
         geom_t = int(mujoco.mjtObj.mjOBJ_GEOM)
         for i in range(self._scene.ngeom):
             g = self._scene.geoms[i]
-            if g.objtype == geom_t and 0 <= g.objid < label.size and g.segid + 1 < self._lut_size:
+            if g.segid + 1 >= self._lut_size:
+                continue
+            no_reading[g.segid + 1] = g.rgba[3] < 1.0
+            if g.objtype == geom_t and 0 <= g.objid < label.size:
                 lut[g.segid + 1] = label[g.objid]
         b = self._buf
         code = b[..., 0].astype(np.int32) | (b[..., 1].astype(np.int32) << 8)
         np.minimum(code, self._lut_size - 1, out=code)
-        labels = lut[code][::-1]
-        return rgb, np.ascontiguousarray(labels)
+        labels = np.ascontiguousarray(lut[code][::-1])
+        depth = None
+        if self.depth:
+            depth = self._metric_depth(self._depth_buf)
+            depth[no_reading[code]] = 0.0
+            depth = np.ascontiguousarray(depth[::-1])
+        return rgb, labels, depth
+
+    def _metric_depth(self, buf: NDArray[np.float32]) -> NDArray[np.float32]:
+        """z-depth (m) from the [0, 1] depth buffer (0 at znear, 1 at zfar); 0 at the far plane.
+
+        Inverts OpenGL's perspective mapping d = (1/n - 1/z) / (1/n - 1/f). float32 suffices: the
+        buffer's own resolution is the limit (~6 um within 3 m of this cell's camera, against a
+        float64 conversion), and it is ~3x faster.
+        """
+        n, f = np.float32(self._znear_m), np.float32(self._zfar_m)
+        z = buf * (np.float32(1.0) - n / f)
+        np.subtract(np.float32(1.0), z, out=z)
+        np.divide(n, z, out=z)
+        z[buf >= 1.0] = 0.0  # nothing drawn: no reading
+        return z
 
     def close(self) -> None:
         if self._closed:
@@ -241,11 +285,14 @@ class MujocoCamera(Camera):
     ``truth`` holds: ``hand_mask``, ``object_mask`` (bool HxW, visible pixels), ``hand_box``,
     ``object_box`` ((x0, y0, x1, y1) px, x1/y1 exclusive, or None below ``mask_min_pixels``),
     ``T_base_wrist`` (4x4), ``T_base_object`` (4x4, at the object's base centre),
-    ``object_centre_base`` (3,), ``t_sim_s``.
+    ``object_centre_base`` (3,), ``t_sim_s``. With ``render_depth`` each frame carries the aligned
+    z-depth in ``frame.depth_m`` (float32 HxW, m; 0 on transparent objects and where nothing is
+    drawn), read from the segmentation pass at no extra render.
     """
 
     def __init__(self, world: World, calibration: CameraCalibration, fps: float, *, render_rgb: bool = True,
-                 mask_min_pixels: int = 30, clock: Callable[[], float] = time.monotonic) -> None:
+                 render_depth: bool = True, mask_min_pixels: int = 30,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(calibration)
         if fps <= 0:
             raise ValueError(f"fps must be positive, got {fps}")
@@ -254,6 +301,7 @@ class MujocoCamera(Camera):
         self._period_s = 1.0 / fps
         self._clock = clock
         self._render_rgb = render_rgb
+        self._render_depth = render_depth
         self._min_px = mask_min_pixels
         self._renderer: SegmentationRenderer | None = None
         self._next_s = 0.0
@@ -268,10 +316,11 @@ class MujocoCamera(Camera):
     def grab(self) -> CameraFrame:
         """Capture and render now (no pacing). The renderer lives in the calling thread."""
         if self._renderer is None:
-            self._renderer = SegmentationRenderer(self.world, self.calibration, rgb=self._render_rgb)
+            self._renderer = SegmentationRenderer(self.world, self.calibration, rgb=self._render_rgb,
+                                                  depth=self._render_depth)
         truth = self._renderer.capture()
         t0 = time.perf_counter()
-        rgb, labels = self._renderer.render()
+        rgb, labels, depth = self._renderer.render()
         self.render_s.append(time.perf_counter() - t0)
         if len(self.render_s) > 1000:
             del self.render_s[:500]
@@ -287,7 +336,7 @@ class MujocoCamera(Camera):
             "object_centre_base": truth.object_centre_base, "t_sim_s": truth.t_sim_s,
         }
         frame = CameraFrame(camera=self.name, index=self._index, t_s=truth.t_s,
-                            image=rgb if rgb is not None else self._grey, truth=info)
+                            image=rgb if rgb is not None else self._grey, depth_m=depth, truth=info)
         self._index += 1
         return frame
 

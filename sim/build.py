@@ -83,7 +83,7 @@ def build_sim_cell(cfg: Any, *, object_name: str | None = None, filled: bool | N
     arm = ServoArm(backend, cfg.control, cfg.safety, clock=clock, servo_reject_limit=robot.servo_reject_limit)
     gripper = MujocoGripper(world, cfg.gripper, detect_force_n=sc.grasp_detect_force_n, clock=clock)
     cameras = [MujocoCamera(world, c, sc.camera_fps or v.fps, render_rgb=sc.render_rgb,
-                            mask_min_pixels=sc.mask_min_pixels, clock=clock)
+                            render_depth=sc.render_depth, mask_min_pixels=sc.mask_min_pixels, clock=clock)
                for c, v in zip(calibs, cfg.cameras.views)]
     observer = GroundTruthObserver(cfg.perception.triangulation.max_reprojection_px)
     scene = SimScene(world, seed=seed, object_name=object_name, filled=filled, location=location, style=style)

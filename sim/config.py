@@ -46,6 +46,9 @@ class SimConfig(Section):
     # False: skip the RGB render (frames carry a grey image) and render the segmentation only;
     # the ground-truth observer needs only the masks.
     render_rgb: bool = True
+    # Aligned z-depth in every frame (CameraFrame.depth_m), read from the segmentation render at
+    # ~1-2 ms; 0 on transparent objects (alpha < 1), as a D435i reads nothing on glass.
+    render_depth: bool = True
     # A mask with fewer pixels than this counts as not seen (a sliver behind the gripper).
     mask_min_pixels: int = Field(default=30, ge=1, le=100000)
     # -- the person -------------------------------------------------------------------------------
@@ -68,6 +71,8 @@ class SimConfig(Section):
     # release_delay_s (a person's reaction to the pull), then withdraws the hand.
     release_force_n: float = Field(default=5.0, gt=0, le=200)
     release_delay_s: float = Field(default=0.15, ge=0, le=5)
+    # ... or at once when, with the gripper holding, the arm pulls the object this hard (N).
+    release_pull_n: float = Field(default=8.0, gt=0, le=500)
     hand_withdraw_speed_mps: float = Field(default=0.4, gt=0, le=3)
     # -- gripper (Robotiq 2F-85) ------------------------------------------------------------------
     grip_force_n: float = Field(default=40.0, gt=1, le=235)  # per finger (the 2F-85: 20-235 N)

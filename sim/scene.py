@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 
 from handover.scene import TrialMetrics, TrialSetup
 from sim.world import World
+
+log = logging.getLogger(__name__)
 
 # The delivered object rests on the table: its base within this of the table top ...
 ON_TABLE_M = 0.02
@@ -42,6 +45,10 @@ class SimScene:
         resting = (bool(st["released_by_person"]) and not st["in_gripper"] and not st["on_floor"]
                    and abs(float(base[2])) < ON_TABLE_M and float(st["speed_mps"]) < AT_REST_MPS)
         d_mm = float(np.linalg.norm(base[:2] - w.delivery_xy_m) * 1000.0) if resting else None
+        if not resting and st["released_by_person"]:
+            log.info("the object is not resting on the table: base %s m, speed %.3f m/s, tilt %.0f deg, in the "
+                     "gripper %s, on the floor %s", np.round(base, 3).tolist(), float(st["speed_mps"]),
+                     float(st["tilt_deg"]), bool(st["in_gripper"]), bool(st["on_floor"]))
         upright = bool(float(st["tilt_deg"]) <= w.cfg.upright_tilt_deg) if resting else None
         ratio = None
         if self.filled and st["released_by_person"]:
@@ -52,5 +59,6 @@ class SimScene:
                 lo, hi = w.cfg.upright_tilt_deg, w.cfg.spill_tilt_deg
                 ratio = 1.0 if tilt <= lo else max(0.0, 1.0 - (tilt - lo) / (hi - lo))
         clearance = w.min_clearance_m if math.isfinite(w.min_clearance_m) else None
+        placed = resting if st["released_by_person"] and not st["in_gripper"] else None
         return TrialMetrics(d_mm=d_mm, hand_contacts=w.hand_contact_events, min_hand_clearance_m=clearance,
-                            delivered_mass_ratio=ratio, upright=upright)
+                            delivered_mass_ratio=ratio, upright=upright, placed=placed)

@@ -274,7 +274,8 @@ def build_mjcf(*, spec: ObjectSpec, fill_kg: float, calibrations: Sequence[Camer
 {_object_xml(spec, wrist0 @ T_wrist_obj, fill_kg, fill_ratio)}
 </worldbody>
 <contact><exclude body1="hand" body2="object"/></contact>
-<equality><weld name="hold" body1="hand" body2="object" solref="{GRASP_SOLREF}" solimp="{GRASP_SOLIMP}"/></equality>
+<equality><weld name="hold" body1="hand" body2="object" solref="{GRASP_SOLREF}" solimp="{GRASP_SOLIMP}"/>
+<weld name="grip" body1="flange" body2="object" active="false" solref="{GRASP_SOLREF}" solimp="{GRASP_SOLIMP}"/></equality>
 <actuator>
 {actuators}
 </actuator>
@@ -384,6 +385,10 @@ class World:
         self._hand_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand")
         self._hand_mocap = m.body_mocapid[self._hand_body]
         self._weld = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "hold")
+        self._grip_weld = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "grip")
+        self._flange_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "flange")
+        self._gripped = False
+        self._grip_prev: tuple[float, NDArray[np.float64]] | None = None
         self._tcp_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
         names = [name(mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(m.ngeom)]
         self.geom_names = names
@@ -421,6 +426,7 @@ class World:
             d.qpos[self._obj_qadr + 3:self._obj_qadr + 7] = _quat_from_R(T_o[:3, :3])
             d.qvel[self._obj_dadr:self._obj_dadr + 6] = 0.0
             d.eq_active[self._weld] = 1
+            self._set_grip_lock(False)
             self._write_arm(self._q, np.zeros(6))
             mujoco.mj_forward(m, d)
             # Measurements of this trial.
@@ -553,14 +559,103 @@ class World:
                     touch[side] = True
                     mujoco.mj_contactForce(self.model, self.data, int(i), self._f6)
                     forces[side] += abs(float(self._f6[0]))
+        if self._gripped:
+            # Held by static friction (the grip lock): the stalled fingers squeeze with the set force;
+            # the pad contacts' own forces jitter while the weld shares the object with them.
+            f = self.cfg.grip_force_n
+            return GripState(True, True, max(forces[0], f), max(forces[1], f), self._width_locked())
         return GripState(touch[0], touch[1], forces[0], forces[1], self._width_locked())
+
+    def _weld_force_locked(self) -> float:
+        """Force (N) the person's hold (the weld) exerts on the object now: its translational rows."""
+        return self._equality_load(self._weld)[0]
+
+    def _equality_load(self, eq: int) -> tuple[float, float]:
+        """(force N, torque N m) an active weld carries now: its translational and rotational rows."""
+        d = self.data
+        rows = np.flatnonzero((d.efc_type[:d.nefc] == int(mujoco.mjtConstraint.mjCNSTR_EQUALITY))
+                              & (d.efc_id[:d.nefc] == eq))
+        if rows.size < 6:
+            return 0.0, 0.0
+        return float(np.linalg.norm(d.efc_force[rows[:3]])), float(np.linalg.norm(d.efc_force[rows[3:6]]))
 
     def _width_locked(self) -> float:
         q = self.data.qpos[self._fing_qadr]
         return float(max(0.0, self.stroke_m - q[0] - q[1]))
 
+    def _set_grip_lock(self, on: bool) -> None:
+        """Static friction of the pads as a weld of the object to the flange at its current pose."""
+        m, d = self.model, self.data
+        if on:
+            R1 = d.xmat[self._flange_body].reshape(3, 3)
+            p1 = d.xpos[self._flange_body]
+            R2 = d.xmat[self._obj_body].reshape(3, 3)
+            p2 = d.xpos[self._obj_body]
+            # eq_data of a weld: anchor (3), body2's pose in body1's frame (pos 3, quat 4), torquescale.
+            m.eq_data[self._grip_weld, 0:3] = 0.0
+            m.eq_data[self._grip_weld, 3:6] = R1.T @ (p2 - p1)
+            m.eq_data[self._grip_weld, 6:10] = _quat_from_R(R1.T @ R2)
+            m.eq_data[self._grip_weld, 10] = 1.0
+        if on != self._gripped:
+            log.debug("grip lock %s at t=%.3f", "on" if on else "off", float(d.time))
+        d.eq_active[self._grip_weld] = 1 if on else 0
+        self._gripped = on
+
+    def _update_grip_lock(self, grip: GripState) -> None:
+        """Pads pressing with (nearly) the full grip force hold the object by static friction.
+
+        MuJoCo gives a box pad on a curved object one contact point, about which the object creeps
+        and turns under its own weight (~1 cm/s with a filled cup at 40 N, measured), which a real
+        pad's contact patch does not do. So while both pads press with at least 3/4 of the grip
+        force the object is welded to the gripper, and the weld lets go as Coulomb friction would:
+        when the load the grasp must carry (the object's weight and inertia and what the table or
+        anything else pushes on it) exceeds mu * (the pads' normal force), or its torque about the
+        pads exceeds that times the pad's half width, or the gripper opens. The weld's own constraint
+        force is not that load: it shares the object with the pad contacts, and the solver splits
+        the two arbitrarily.
+        """
+        d = self.data
+        closing = self._finger_goal > 0.0
+        v = d.qvel[self._obj_dadr:self._obj_dadr + 3].copy()
+        t = float(d.time)
+        prev = self._grip_prev
+        self._grip_prev = (t, v)
+        if not self._gripped:
+            if closing and grip.touch_l and grip.touch_r and grip.min_force_n >= 0.75 * self.cfg.grip_force_n:
+                self._set_grip_lock(True)
+            return
+        # The stalled 2F-85 squeezes with its set force; the contact forces of the welded object
+        # jitter (the weld and the pads share it), so the nominal force is the normal force here.
+        normal_n = 2.0 * self.cfg.grip_force_n
+        a = (v - prev[1]) / (t - prev[0]) if prev is not None and t > prev[0] else np.zeros(3)
+        mass = float(self.model.body_subtreemass[self._obj_body])
+        load = mass * (a - self.model.opt.gravity) + self._external_force_locked()
+        lever = d.xipos[self._obj_body] - d.site_xpos[self._tcp_site]
+        f_n = float(np.linalg.norm(load))
+        tau_nm = float(np.linalg.norm(np.cross(lever, mass * (a - self.model.opt.gravity))))
+        mu = self.cfg.finger_friction
+        if not closing or f_n > mu * normal_n or tau_nm > mu * normal_n * PAD_HALF_M[1]:
+            log.debug("grip lock lets go: load %.1f N, %.3f N m on %.1f N of pad force (%s)", f_n, tau_nm, normal_n,
+                      "closing" if closing else "opening")
+            self._set_grip_lock(False)
+
+    def _external_force_locked(self) -> NDArray[np.float64]:
+        """Sum (N, world frame) of the contact forces on the object from anything but the robot."""
+        m, d = self.model, self.data
+        total = np.zeros(3)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._is_obj[g1] == self._is_obj[g2] or self._is_robot[g1] or self._is_robot[g2]:
+                continue
+            mujoco.mj_contactForce(m, d, i, self._f6)
+            f_world = c.frame.reshape(3, 3).T @ self._f6[:3]  # the force geom1 exerts on geom2
+            total += f_world if self._is_obj[g2] else -f_world
+        return total
+
     def _check_contacts(self, t: float) -> None:
         d = self.data
+        self._update_grip_lock(self._grip_locked())
         pairs = self._contact_pairs()
         # Robot-hand contact events: a geom pair that starts touching.
         now: set[tuple[int, int]] = set()
@@ -585,11 +680,18 @@ class World:
             if held:
                 if self._held_since is None:
                     self._held_since = t
-                if t - self._held_since >= self.cfg.release_delay_s:
+                # A person yields at once to a pull: holding on against the arm's retract would
+                # tear the object out of the fingers (the weld is far stronger than a hand).
+                # Only once the fingers clamp at (nearly) full force: the pads' first push while
+                # they close is not a pull, and letting go then leaves the object loose in them.
+                clamped = grip.min_force_n >= 0.75 * self.cfg.grip_force_n
+                pulled = clamped and self._weld_force_locked() >= self.cfg.release_pull_n
+                if pulled or t - self._held_since >= self.cfg.release_delay_s:
                     d.eq_active[self._weld] = 0
                     person.release(t)
                     self._released = True
-                    log.info("the person let go (grip %.1f / %.1f N)", grip.force_l_n, grip.force_r_n)
+                    log.info("the person let go (grip %.1f / %.1f N%s)", grip.force_l_n, grip.force_r_n,
+                             ", pulled" if pulled else "")
             else:
                 self._held_since = None
             if (person.plan.style == "withdraw" and person.t_withdraw is None and person.arrived(t)
@@ -661,6 +763,13 @@ class World:
     def command_gripper(self, close: bool) -> None:
         with self.lock:
             self._finger_goal = (self.stroke_m / 2.0 + FINGER_OVERTRAVEL_M) if close else 0.0
+            if not close:
+                self._set_grip_lock(False)
+                # The 2F-85 opens from where its fingers are: start the ramp there, not from the
+                # closing setpoint that ran on past the object (which would cost ~0.9 s of travel
+                # before the fingers move at all).
+                q = self.data.qpos[self._fing_qadr]
+                self.data.ctrl[self._act] = np.minimum(self.data.ctrl[self._act], q)
 
     def gripper_motion(self) -> tuple[float, float, bool, float]:
         """(width m, max finger speed m/s, setpoint still ramping, sim time s)."""
@@ -669,6 +778,11 @@ class World:
             v = float(np.max(np.abs(d.qvel[self._fing_dadr])))
             ramping = bool(np.any(np.abs(d.ctrl[self._act] - self._finger_goal) > 1e-9))
             return self._width_locked(), v, ramping, float(d.time)
+
+    @property
+    def grip_locked(self) -> bool:
+        """The object is held by the pads' static friction (see ``_update_grip_lock``)."""
+        return self._gripped
 
     def grip_state(self) -> GripState:
         with self.lock:

@@ -68,6 +68,22 @@ def test_scripted_cell_runs_end_to_end_through_the_threads(tmp_path: Path) -> No
     assert order[0] == "arm"  # the arm is stopped before anything else is closed
 
 
+def test_a_release_that_leaves_the_object_lying_is_not_a_delivery(tmp_path: Path) -> None:
+    """The arm let go at the delivery pose, but the scene sees the object fallen over: dropped, D = 0."""
+    import dataclasses
+
+    order: list[str] = []
+    rt, _arm, records = make_runtime(tmp_path, order)
+    person = rt.cell.scene
+    measured = person.trial_metrics
+    person.trial_metrics = lambda: dataclasses.replace(measured(), placed=False, d_mm=None)  # type: ignore[method-assign]
+    asyncio.run(rt.run())
+    records.close()
+    trial = json.loads((tmp_path / "summary.json").read_text())["trials"][0]
+    assert trial["outcome"] == "dropped" and "not resting on the table" in trial["failure"]
+    assert trial["scores"]["G"] == 1.0 and trial["scores"]["D"] == 0.0 and trial["d_mm"] is None
+
+
 def test_stop_request_mid_trial_stops_the_arm_first_and_keeps_records(tmp_path: Path) -> None:
     order: list[str] = []
     rt, arm, records = make_runtime(tmp_path, order, behaviour="never")

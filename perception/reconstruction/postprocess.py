@@ -26,29 +26,36 @@ OBJECT = "object"
 def remove_mask_outliers(
     views: Sequence[ViewInput], T_base_wrist: Mat4, hand_points_wrist: Points, object_points_wrist: Points
 ) -> tuple[Points, Points]:
-    """Keep the points that every view's masks support, as the reference does.
+    """Keep the points that every view's masks support.
 
-    A hand point survives if it projects inside the hand mask in every view; an object point if it
-    projects inside the union of the hand and object masks in every view (the hand may occlude the
-    object in one view). Points outside an image or behind a camera are removed. Non-finite points
-    are removed. Non-blocking numpy work, ~1 ms for 10^4 points and two views.
+    An object point survives if it projects inside the union of the hand and object masks in every
+    view (the hand may occlude the object in one view), as the reference does. A hand point
+    survives if it projects inside that union in every view and inside the hand mask in at least
+    one: the object may occlude the hand in one view. The reference asked for the hand mask in
+    every view, which dropped the fingers that one camera sees only behind the object - exactly
+    the hand parts nearest the gripper, so the clearance check could not see them. Points outside
+    an image or behind a camera are removed, as are non-finite points. Non-blocking numpy work,
+    ~1 ms for 10^4 points and two views.
     """
     hand = _finite(hand_points_wrist)
     obj = _finite(object_points_wrist)
     keep_hand = np.ones(hand.shape[0], dtype=bool)
+    hand_seen = np.zeros(hand.shape[0], dtype=bool)
     keep_obj = np.ones(obj.shape[0], dtype=bool)
     for view in views:
         T = T_cam_frame(view.calib, T_base_wrist)
         w, h = view.calib.width, view.calib.height
-        for pts, keep, mask in (
-            (hand, keep_hand, view.hand_mask),
-            (obj, keep_obj, view.hand_mask | view.object_mask),
-        ):
-            if pts.shape[0] == 0:
-                continue
-            uv, in_front = project_points(view.calib, T, pts)
+        either = (view.hand_mask | view.object_mask).ravel()
+        if hand.shape[0]:
+            uv, in_front = project_points(view.calib, T, hand)
             idx, inside = pixel_indices(uv, in_front, w, h)
-            keep &= mask.ravel()[idx] & inside
+            keep_hand &= either[idx] & inside
+            hand_seen |= view.hand_mask.ravel()[idx] & inside
+        if obj.shape[0]:
+            uv, in_front = project_points(view.calib, T, obj)
+            idx, inside = pixel_indices(uv, in_front, w, h)
+            keep_obj &= either[idx] & inside
+    keep_hand &= hand_seen
     return hand[keep_hand], obj[keep_obj]
 
 

@@ -33,13 +33,13 @@ def test_hand_speed_cap_zones() -> None:
     assert hand_speed_cap_mps(1.0, **ZONE) == 0.6
     assert hand_speed_cap_mps(0.2, **ZONE) == 0.6
     assert hand_speed_cap_mps(0.199, **ZONE) == pytest.approx(0.15, abs=1e-3)
-    assert hand_speed_cap_mps(0.115, **ZONE) == pytest.approx(0.075)
+    assert hand_speed_cap_mps(0.115, **ZONE) == pytest.approx(0.15 * (0.085 / 0.17) ** 0.5)
     assert hand_speed_cap_mps(0.03, **ZONE) == 0.0
     assert hand_speed_cap_mps(0.0, **ZONE) == 0.0
     assert hand_speed_cap_mps(-0.1, **ZONE) == 0.0
     # The grasp pose itself may creep in, but never faster than the zone allows.
     assert hand_speed_cap_mps(0.01, **ZONE, near_hand_ok=True, near_hand_speed_mps=0.02) == 0.02
-    assert hand_speed_cap_mps(0.1, **ZONE, near_hand_ok=True, near_hand_speed_mps=0.02) == pytest.approx(0.15 * 0.07 / 0.17)
+    assert hand_speed_cap_mps(0.1, **ZONE, near_hand_ok=True, near_hand_speed_mps=0.02) == pytest.approx(0.15 * (0.07 / 0.17) ** 0.5)
     assert hand_speed_cap_mps(0.01, **ZONE, near_hand_ok=True, near_hand_speed_mps=0.5) == 0.15
 
 

@@ -140,7 +140,7 @@ def test_speed_is_capped_near_the_hand(arm_factory: ArmFactory) -> None:
         if d < 0.2:
             assert speed <= 0.15 + SPEED_TOL_MPS
         if d < 0.1:
-            assert speed <= 0.15 * (d - 0.03) / 0.17 + SPEED_TOL_MPS
+            assert speed <= 0.15 * ((d - 0.03) / 0.17) ** 0.5 + SPEED_TOL_MPS
     assert min(d for d, _, _ in log) >= 0.03 - 0.002  # never inside hand_stop_m
     assert "hand_speed_cap" in {e.kind for e in arm.drain_events()}
 

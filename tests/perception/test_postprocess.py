@@ -116,3 +116,24 @@ def test_projection_matches_opencv_with_distortion() -> None:
     ref, _ = cv2.projectPoints(pts, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], cam.K, dist)
     assert front.all()
     assert np.abs(uv - ref.reshape(-1, 2)).max() < 0.01
+
+
+def test_hand_points_hidden_behind_the_object_in_one_view_are_kept(cup_scene: Scene) -> None:
+    """A finger one camera sees only behind the object is still hand (the clearance check needs it);
+    a point no view sees as hand is not."""
+    import dataclasses
+
+    views, _ = gather_views(cup_scene.frame, cup_scene.obs)
+    behind = np.array([[0.05, 0.0, 0.03]])  # a hand point: behind the cup in view 0, hand in view 1
+    object_only = np.array([[0.05, 0.0, 0.06]])  # object in both views, hand in neither
+    edited = []
+    for i, v in enumerate(views):
+        hand_mask, object_mask = v.hand_mask.copy(), v.object_mask.copy()
+        for p, hand_here in ((behind, i == 1), (object_only, False)):
+            uv, _ = project_points(v.calib, T_cam_frame(v.calib, cup_scene.T_base_wrist), p)
+            c, r = np.rint(uv[0]).astype(int)
+            hand_mask[r - 2:r + 3, c - 2:c + 3] = hand_here
+            object_mask[r - 2:r + 3, c - 2:c + 3] = not hand_here
+        edited.append(dataclasses.replace(v, hand_mask=hand_mask, object_mask=object_mask))
+    hand, _ = remove_mask_outliers(edited, cup_scene.T_base_wrist, np.vstack([behind, object_only]), np.zeros((0, 3)))
+    assert np.allclose(hand, behind)

@@ -70,7 +70,8 @@ def test_plain_carving_is_tighter_than_occlusion_aware(cup_scene: Scene) -> None
 
 
 def test_reconstruct_gives_wrist_frame_clouds_and_quality(cup_scene: Scene) -> None:
-    res = make_reconstructor(ReconstructionConfig()).reconstruct(cup_scene.frame, cup_scene.obs)
+    # Masks only (the scene carries depth; tests/perception/test_depth_carving.py covers that path).
+    res = make_reconstructor(ReconstructionConfig(depth_carving=False)).reconstruct(cup_scene.frame, cup_scene.obs)
     assert res.ok, res.reason
     rec = res.reconstruction
     assert rec.backend == "visual_hull" and rec.t_s == cup_scene.frame.t_s

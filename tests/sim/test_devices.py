@@ -9,6 +9,8 @@ import pytest
 
 from sim.backends import MujocoCamera, MujocoGripper, MujocoRobotBackend  # noqa: I001
 
+import mujoco
+
 from control.config import GripperConfig
 from control.kinematics import fk
 from handover.config import HandoverConfig
@@ -61,6 +63,53 @@ def test_cameras_render_at_the_configured_size_with_masks(zone_frames):
         assert f.image[tr["object_mask"]].mean() > 150  # the white cup is drawn where its mask is
 
 
+def _true_z_m(world, calibration, u: int, v: int) -> tuple[float, str]:
+    """Camera-frame z of the first surface along pixel (u, v)'s ray (MuJoCo's ray cast), and its geom."""
+    ray_cam = np.linalg.inv(calibration.K) @ np.array([u, v, 1.0])  # z = 1: the ray parameter is z
+    ray_base = calibration.T_base_cam[:3, :3] @ ray_cam
+    norm = float(np.linalg.norm(ray_base))
+    geom = np.array([-1], np.int32)
+    visible_groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)  # group 3: the invisible content
+    dist = mujoco.mj_ray(world.model, world.data, calibration.T_base_cam[:3, 3], ray_base / norm, visible_groups, 1,
+                         -1, geom)
+    return dist / norm, world.geom_names[int(geom[0])]
+
+
+@pytest.mark.parametrize("object_name", ["red_cup", "wine_glass"])
+def test_camera_depth_is_the_first_surface_and_none_on_glass(object_name):
+    """z-depth at the object's centre pixel; a D435i reads nothing on the (transparent) wine glass."""
+    w = make_world(object_name, size=(320, 240))
+    arrive(w)
+    try:
+        for calib in w.calibrations:
+            cam = MujocoCamera(w, calib, fps=10.0, render_rgb=False)
+            try:
+                f = cam.grab()
+            finally:
+                cam.close()
+            depth, obj = f.depth_m, f.truth["object_mask"]
+            assert depth is not None and depth.shape == (240, 320) and depth.dtype == np.float32
+            p = calib.projection() @ np.r_[f.truth["object_centre_base"], 1.0]
+            u, v = (int(round(c)) for c in p[:2] / p[2])
+            assert obj[v, u]
+            z_true, geom = _true_z_m(w, calib, u, v)
+            assert geom.startswith("obj_")
+            # The background (table, floor, arm) keeps its readings in both cases.
+            assert np.count_nonzero(depth[~obj & ~f.truth["hand_mask"]] > 0) > 1000
+            if object_name == "wine_glass":
+                assert depth[v, u] == 0.0 and not np.any(depth[obj])
+            else:
+                assert depth[v, u] == pytest.approx(z_true, abs=0.01)
+                assert np.all(depth[obj] > 0)
+        cam = MujocoCamera(w, w.calibrations[0], fps=10.0, render_rgb=False, render_depth=False)
+        try:
+            assert cam.grab().depth_m is None
+        finally:
+            cam.close()
+    finally:
+        w.stop()
+
+
 def test_ground_truth_observer(zone_frames):
     w, cams, frames = zone_frames
     stereo = StereoFrame(index=0, t_s=float(np.mean([f.t_s for f in frames])), frames=tuple(frames),
@@ -96,6 +145,17 @@ def test_camera_read_paces_to_its_fps():
     assert np.mean(np.diff(stamps)) == pytest.approx(0.05, abs=0.015)
 
 
+def _move_in_steps(w, T_from, T_to, n: int) -> None:
+    """Move the TCP in n short Cartesian steps, as the control thread would: one joint-space jump
+    of the whole way starts at the joint speed limit at once, which no grip survives."""
+    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+        T_step = T_to.copy()
+        T_step[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_to[:3, 3]
+        q_step = ik_home_branch(T_step)
+        w.set_arm_target(q_step)
+        assert _wait(lambda: np.abs(w.arm_joints() - q_step).max() < 1e-6, 10.0)
+
+
 def test_gripper_grasp_release_and_delivery():
     """Close on the held cup: detected at its width; the person lets go; carry, put down, score."""
     w = make_world()
@@ -112,30 +172,26 @@ def test_gripper_grasp_release_and_delivery():
         assert _wait(lambda: w.released, 1.0), "the person did not let go"
         clearance = w.min_clearance_m
         assert 0.0 < clearance < 0.2
+        tcp_above_base_m = T[2, 3] - w.truth().T_base_object[2, 3]  # as held
         # Back off along the approach and up, while the hand withdraws.
         T_back = translate_along_z(T, -0.12)
         T_back[2, 3] += 0.05
-        w.set_arm_target(ik_home_branch(T_back))
+        _move_in_steps(w, T, T_back, 8)
         # Sim time, not wall time: under load the world thread may skip ahead of a lagging clock.
         t_rel = w.person.t_release
         assert _wait(lambda: w.trial_time() > t_rel + 1.2, 10.0)  # the hand has withdrawn
         # Carry it over the delivery target, 1 cm above the table, and open.
         T_put = T.copy()
-        T_put[:3, 3] = [w.delivery_xy_m[0], w.delivery_xy_m[1], T[2, 3] - w.truth().T_base_object[2, 3] + 0.01]
-        # In short Cartesian steps, as the control thread would move it: one joint-space jump of
-        # the whole way swings a 6 g cup out of the fingers.
-        T_from = T_back.copy()
-        for s in np.linspace(0.0, 1.0, 16)[1:]:
-            T_step = T_put.copy()
-            T_step[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_put[:3, 3]
-            q_step = ik_home_branch(T_step)
-            w.set_arm_target(q_step)
-            assert _wait(lambda: np.abs(w.arm_joints() - q_step).max() < 1e-6, 10.0)
+        T_put[:3, 3] = [w.delivery_xy_m[0], w.delivery_xy_m[1], tcp_above_base_m + 0.01]
+        _move_in_steps(w, T_back, T_put, 16)
         assert w.object_state()["in_gripper"]  # still held after the move
         gripper.open()
-        w.set_arm_target(ik_home_branch(translate_along_z(T_put, -0.1)))
+        # The fingers are clear within ~0.1 s; let the cup land before backing out (one joint-space
+        # jump is not a straight line and would sweep a finger through a cup still falling).
         t_open = w.trial_time()
-        assert _wait(lambda: w.trial_time() > t_open + 0.5, 10.0)  # the cup settles
+        assert _wait(lambda: w.trial_time() > t_open + 0.3, 10.0)
+        w.set_arm_target(ik_home_branch(translate_along_z(T_put, -0.1)))
+        assert _wait(lambda: w.trial_time() > t_open + 0.8, 10.0)  # the cup settles
     finally:
         w.stop()
     m = scene.trial_metrics()
@@ -195,3 +251,35 @@ def test_build_sim_cell():
         assert m.d_mm is None and m.hand_contacts == 0
     finally:
         cell.close()
+
+
+def test_a_held_filled_cup_neither_creeps_nor_stays_stuck_in_the_fingers():
+    """The grip lock: static friction holds a filled cup still in the fingers through a carry
+    (MuJoCo's single pad contact let it creep ~1 cm/s), and opening the gripper lets it go."""
+    w = make_world(filled=True)
+    arrive(w)
+    T = grasp_pose(w)
+    w.set_arm_joints(ik_home_branch(T))
+    gripper = MujocoGripper(w, GripperConfig())
+    gripper.activate()
+
+    def in_tcp() -> np.ndarray:
+        return np.linalg.inv(w.tcp_pose()) @ w.truth().T_base_object
+
+    try:
+        assert gripper.grasp().object_detected
+        assert _wait(lambda: w.released, 1.0), "the person did not let go"
+        start = in_tcp()
+        T_to = T.copy()
+        T_to[:3, 3] = [0.45, -0.45, 0.2]
+        _move_in_steps(w, T, T_to, 20)
+        t_end = w.trial_time()
+        assert _wait(lambda: w.trial_time() > t_end + 0.5, 10.0)
+        moved_m = float(np.linalg.norm(in_tcp()[:3, 3] - start[:3, 3]))
+        assert moved_m < 0.003, f"the cup moved {moved_m * 1000:.1f} mm in the fingers"
+        gripper.open()
+        t_open = w.trial_time()
+        assert _wait(lambda: w.trial_time() > t_open + 0.3, 10.0)
+        assert float(np.linalg.norm(in_tcp()[:3, 3] - start[:3, 3])) > 0.05  # it fell out: released
+    finally:
+        w.stop()

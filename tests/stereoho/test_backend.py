@@ -55,11 +55,15 @@ def test_exact_tsdfs_give_a_good_reconstruction(weights, tiny_rec_cfg, tiny_cfg,
     assert isinstance(r, Reconstruction) and r.backend == "stereoho" and r.t_s == 1.5
     assert set(r.ious) == {"cam0/hand", "cam0/object", "cam1/hand", "cam1/object"}
     assert r.quality / 4 > 0.5, r.ious
-    # finish() removed every point outside the masks: all hand points project into every hand mask.
-    for calib, hm in zip(scene.calibs, scene.hand_masks):
+    # finish() removed every point outside the masks: all hand points project into the hand or
+    # object mask of every view (the object may hide the hand in one) and the hand mask of one.
+    seen_as_hand = np.zeros(len(r.hand_points_wrist), bool)
+    for calib, hm, om in zip(scene.calibs, scene.hand_masks, scene.object_masks):
         uv, front = project_points(calib, T_cam_frame(calib, scene.T_base_wrist), r.hand_points_wrist)
         idx, inside = pixel_indices(uv, front, calib.width, calib.height)
-        assert np.all(inside & hm.ravel()[idx])
+        assert np.all(inside & (hm | om).ravel()[idx])
+        seen_as_hand |= hm.ravel()[idx]
+    assert seen_as_hand.all()
     # and the points are on the true surfaces (query grid of 1 cm, |s| < 8 mm).
     assert np.abs(scene.hand.sdf(r.hand_points_wrist)).max() < 0.01
     assert np.abs(scene.object.sdf(r.object_points_wrist)).max() < 0.01
