@@ -405,7 +405,8 @@ class HandoverTask:
     async def _step_grasping(self, now: float, arm: ArmState) -> None:
         result = self._grip_done()
         if result is not None and self._grip_kind == "grasp":
-            if result.object_detected:
+            # A gripper that says "object" with its fingers closed all the way holds nothing.
+            if result.object_detected and result.width_m >= MIN_HELD_WIDTH_M:
                 self._grasp_T = arm.T_base_tcp.copy()
                 pts = self._last_target.object_points_base if self._last_target is not None else None
                 if pts is not None and len(pts):

@@ -74,6 +74,8 @@ class MujocoRobotBackend(SimRobotBackend):
 
 # ----------------------------------------------------------------------------------- the gripper
 
+# Fingers closer than this have closed on nothing (the pads touch each other at 0).
+CLOSED_EMPTY_WIDTH_M = 0.004
 # The fingers count as stopped below this speed (m/s) ...
 FINGER_STILL_MPS = 0.003
 # ... for this long (s); the status is polled this often (s).
@@ -133,7 +135,9 @@ class MujocoGripper(Gripper):
                     raise HardwareError(f"The simulated gripper did not stop within gripper.timeout_s "
                                         f"({self.cfg.timeout_s} s): check the MuJoCo world is running.")
             grip = self.world.grip_state()
-        detected = bool(close and grip.touch_l and grip.touch_r and grip.min_force_n >= self.detect_force_n)
+        # As the 2F-85 reports it: fingers that closed all the way hold nothing, whatever touches the pads.
+        detected = bool(close and grip.touch_l and grip.touch_r and grip.min_force_n >= self.detect_force_n
+                        and grip.width_m >= CLOSED_EMPTY_WIDTH_M)
         logger.debug("MuJoCo gripper at %.4f m, object %s (%.1f / %.1f N)", grip.width_m, detected, grip.force_l_n,
                      grip.force_r_n)
         return GripResult(object_detected=detected, width_m=grip.width_m)

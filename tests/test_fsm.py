@@ -154,6 +154,18 @@ async def test_missed_grasps_abort_after_the_retries(tmp_path: Path) -> None:
     assert path[-3:] == ["aborted", "homing", "done"]
 
 
+async def test_object_reported_with_the_fingers_closed_is_a_miss(tmp_path: Path) -> None:
+    """A gripper that says "object" at 0 mm holds nothing: retried, never carried."""
+    class ClosedShut(FakeGripper):
+        def grasp(self):  # type: ignore[override]
+            res = super().grasp()
+            return type(res)(True, 0.0) if self.commands.count("grasp") == 1 else res
+
+    out, path, _, gripper, _ = await run(tmp_path, still_person, gripper=ClosedShut())
+    assert out.outcome == "delivered" and out.grasp_attempts == 2
+    assert path[3:6] == ["grasping", "standoff", "grasping"]
+
+
 async def test_withdrawn_object_makes_the_arm_back_off(tmp_path: Path) -> None:
     def script(t: float, i: int):
         p = OBJECT_P + np.array([max(0.0, t - 0.15) * 1.5, 0.0, 0.0])  # pulled away at 1.5 m/s
