@@ -47,11 +47,14 @@ def _timed(timings: Timings, stage: str, fn: Callable[[], object]) -> object:
 
 
 def bench_geometry(repeats: int, warmup: int) -> dict[str, SectionResult]:
-    """Visual hull + outlier removal + quality + 200 grasps + hand filter, for a cup and a box."""
+    """Visual hull + outlier removal + quality + 200 grasps + hand filter, for a cup and a box,
+    from masks only and with aligned depth (the hull's depth carving)."""
     from tests.perception.synthetic import box_object, cylinder_object, make_scene
 
     return {
-        f"geometry, {name}": _geometry_scene(make_scene(obj), repeats, warmup)
+        f"geometry, {name}{', depth' if depth else ''}": _geometry_scene(make_scene(obj, with_depth=depth), repeats,
+                                                                        warmup)
+        for depth in (False, True)
         for name, obj in (("cup 6x10 cm", cylinder_object()), ("box 5x7x12 cm", box_object()))
     }
 
@@ -62,7 +65,7 @@ def _geometry_scene(scene: object, repeats: int, warmup: int) -> SectionResult:
     from perception.config import GraspConfig, ReconstructionConfig
     from perception.grasps import AntipodalPlanner
     from perception.reconstruction import gather_views, mask_quality, remove_mask_outliers
-    from perception.reconstruction.visual_hull import VoxelGrid, carve, surface_points
+    from perception.reconstruction.visual_hull import DepthCarving, VoxelGrid, carve, surface_points
 
     rcfg, gcfg = ReconstructionConfig(), GraspConfig()
     grid = VoxelGrid(rcfg.cube_m, rcfg.voxel_m)
@@ -73,7 +76,8 @@ def _geometry_scene(scene: object, repeats: int, warmup: int) -> SectionResult:
         t: Timings = {}
         t_start = time.perf_counter()
         views, _ = _timed(t, "inputs", lambda: gather_views(scene.frame, scene.obs))
-        occ = _timed(t, "hull carve", lambda: carve(grid, views, scene.T_base_wrist, occlusion_aware=rcfg.occlusion_aware))
+        occ = _timed(t, "hull carve", lambda: carve(grid, views, scene.T_base_wrist, occlusion_aware=rcfg.occlusion_aware,
+                                                    depth=DepthCarving.from_config(rcfg)))
         raw_h, raw_o = _timed(t, "surface", lambda: (surface_points(grid, occ.hand), surface_points(grid, occ.object)))
         hand, obj = _timed(t, "outlier removal", lambda: remove_mask_outliers(views, scene.T_base_wrist, raw_h, raw_o))
         _timed(t, "quality", lambda: mask_quality(views, scene.T_base_wrist, hand, obj))

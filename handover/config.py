@@ -75,9 +75,9 @@ class TaskConfig(Section):
     keep_grasp_orientation: bool = True
     # With the held object's reconstruction, the TCP goes down until the object's lowest point is
     # this far above the table top at table_z_m (base frame), instead of delivery_pose's height.
-    # 1 cm: the visual hull reaches below the true foot (no camera sees under the object, so the
-    # hull extends down to where the palm cuts it), so the real drop is this or a little more;
-    # in the sim, 3 cm plus that overshoot tipped one delivered container in four over.
+    # 1 cm: the lowest reconstructed point clear of the hand (see handover.fsm.lowest_object_z) is
+    # the foot to within a voxel; in the sim, 3 cm (plus the hull's reach below the foot) tipped
+    # one delivered container in four over.
     place_clearance_m: float = Field(default=0.01, ge=0, le=0.3)
     table_z_m: float = Field(default=0.0, ge=-1.0, le=1.0)
     # Where the arm waits and returns to (TCP pose, UR pose vector, base frame).

@@ -63,12 +63,34 @@ TRANSITIONS: list[dict[str, Any]] = [
 
 # States in which the fingers are at (or around) the object: leaving one for home backs out first.
 ENGAGED_STATES = ("standoff", "grasping", "retracting", "delivering")
+# Object points this close to a hand point are ambiguous for the set-down height (one voxel).
+HAND_OVERLAP_M = 0.011
 # A closed gripper narrower than this holds nothing (the 2F-85 pads touch at about 0 mm).
 MIN_HELD_WIDTH_M = 0.004
 # Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
 SPEED_SMOOTHING = 0.6
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
+
+
+def lowest_object_z(object_points_base: Any, hand_points_base: Any, gap_m: float = HAND_OVERLAP_M) -> float | None:
+    """The height (base z, m) of the object's lowest point, for the set-down; None without points.
+
+    Object points within ``gap_m`` of a hand point do not count: no camera sees under an object
+    held on the palm, so the reconstruction fills the space down to the palm with voxels that are
+    both hand and object, and the foot would come out 2-3 cm low (measured in the sim), which
+    turns the set-down into a drop. When every object point is near the hand, all of them count.
+    """
+    if object_points_base is None or len(object_points_base) == 0:
+        return None
+    obj = np.asarray(object_points_base, dtype=np.float64).reshape(-1, 3)
+    if hand_points_base is not None and len(hand_points_base):
+        hand = np.asarray(hand_points_base, dtype=np.float64).reshape(-1, 3)
+        d2 = np.min(((obj[:, None, :] - hand[None, :, :]) ** 2).sum(axis=2), axis=1)
+        clear = obj[d2 > gap_m * gap_m]
+        if len(clear):
+            obj = clear
+    return float(np.min(obj[:, 2]))
 
 
 def mermaid_diagram() -> str:
@@ -408,9 +430,10 @@ class HandoverTask:
             # A gripper that says "object" with its fingers closed all the way holds nothing.
             if result.object_detected and result.width_m >= MIN_HELD_WIDTH_M:
                 self._grasp_T = arm.T_base_tcp.copy()
-                pts = self._last_target.object_points_base if self._last_target is not None else None
-                if pts is not None and len(pts):
-                    self._object_below_tcp_m = max(0.0, float(arm.T_base_tcp[2, 3] - np.min(np.asarray(pts)[:, 2])))
+                tgt = self._last_target
+                low_z = lowest_object_z(tgt.object_points_base, tgt.hand_points_base) if tgt is not None else None
+                if low_z is not None:
+                    self._object_below_tcp_m = max(0.0, float(arm.T_base_tcp[2, 3] - low_z))
                 self.outcome.grasped = True
                 await self.grasped(reason=f"object held, width {result.width_m * 1000:.0f} mm")
                 return

@@ -239,3 +239,18 @@ async def test_trial_time_limit_aborts(tmp_path: Path) -> None:
                                  frame_index=i)
     out, path, *_ = await run(tmp_path, sway, trial_timeout_s=1.5)
     assert out.outcome == "aborted" and "longer than 2 s" in out.failure
+
+
+def test_set_down_height_ignores_object_points_inside_the_hand() -> None:
+    """The hull fills the unseen space under a cup down to the palm with points that are hand and
+    object at once; the foot is the lowest object point clear of the hand."""
+    from handover.fsm import lowest_object_z
+
+    xs, ys = np.meshgrid(np.linspace(-0.03, 0.03, 7), np.linspace(-0.03, 0.03, 7))
+    cup = np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, 0.30)])  # the true foot at 0.30
+    under = cup - [0.0, 0.0, 0.03]  # hull points down to the palm, 3 cm lower
+    palm = cup - [0.0, 0.0, 0.035]
+    assert lowest_object_z(np.vstack([cup, under]), palm) == pytest.approx(0.30)
+    assert lowest_object_z(np.vstack([cup, under]), None) == pytest.approx(0.27)
+    assert lowest_object_z(under, palm) == pytest.approx(0.27)  # everything near the hand: all count
+    assert lowest_object_z(np.zeros((0, 3)), palm) is None
