@@ -107,6 +107,10 @@ class Arm(ABC):
         """Stop the arm first, then stop the thread and disconnect. Idempotent; never raises."""
 
 
+# A parallel gripper closed narrower than this holds nothing (the 2F-85's pads touch at about 0 mm).
+MIN_HELD_WIDTH_M = 0.004
+
+
 @dataclass(frozen=True)
 class GripResult:
     """The outcome of one gripper move."""

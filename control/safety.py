@@ -68,9 +68,10 @@ def hand_speed_cap_mps(
     ``stop_m`` as a constant-deceleration braking curve, ``v = edge * sqrt((d - stop) / (zone - stop))``:
     from anywhere in the zone the arm can stop before ``stop_m`` braking at
     ``edge^2 / (2 (zone - stop))`` (0.31 m/s^2 with the defaults). A linear fall would also stop
-    it, but approaches ``stop_m`` asymptotically, so the last centimetres to a grasp took seconds. Outside it is ``max_speed_mps``, or with ``brake_decel_mps2`` the speed
-    from which braking at that deceleration reaches ``slow_speed_mps`` at the zone's edge (so the
-    arm arrives at the zone already slow). With ``near_hand_ok`` (the grasp pose itself) the cap
+    it, but approaches ``stop_m`` asymptotically, so the last centimetres to a grasp took seconds.
+    Outside it is ``max_speed_mps``, or with ``brake_decel_mps2`` the speed from which braking at
+    that deceleration reaches ``slow_speed_mps`` at the zone's edge (so the arm arrives at the zone
+    already slow). With ``near_hand_ok`` (the grasp pose itself) the cap
     does not fall below ``near_hand_speed_mps``.
     """
     if distance_m >= slow_zone_m:

@@ -21,7 +21,7 @@ import numpy as np
 from transitions.extensions.asyncio import AsyncMachine
 
 from control.errors import HardwareError
-from control.interface import Arm, ArmState, GripResult, Gripper, SafetyStatus
+from control.interface import MIN_HELD_WIDTH_M, Arm, ArmState, GripResult, Gripper, SafetyStatus
 from handover.config import TaskConfig
 from handover.geometry import pose_distance, pose_from_vector, translate_along_z
 from handover.latest import Latest
@@ -65,8 +65,6 @@ TRANSITIONS: list[dict[str, Any]] = [
 ENGAGED_STATES = ("standoff", "grasping", "retracting", "delivering")
 # Object points this close to a hand point are ambiguous for the set-down height (one voxel).
 HAND_OVERLAP_M = 0.011
-# A closed gripper narrower than this holds nothing (the 2F-85 pads touch at about 0 mm).
-MIN_HELD_WIDTH_M = 0.004
 # Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
 SPEED_SMOOTHING = 0.6
 # The arm's state goes into the events at this period (the timeline plot of the records).

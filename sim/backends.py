@@ -27,7 +27,7 @@ from control.backends.sim import SimRobotBackend  # noqa: E402
 from control.backends.base import RobotBackend, RobotSample  # noqa: E402
 from control.config import GripperConfig  # noqa: E402
 from control.errors import HardwareError  # noqa: E402
-from control.interface import Gripper, GripResult, SafetyEvent, SafetyStatus  # noqa: E402
+from control.interface import MIN_HELD_WIDTH_M, Gripper, GripResult, SafetyEvent, SafetyStatus  # noqa: E402
 from control.kinematics import fk, ik_nearest  # noqa: E402
 from control.timing import PeriodicSleeper  # noqa: E402
 from handover.types import CameraCalibration, CameraFrame, Mat4  # noqa: E402
@@ -74,8 +74,6 @@ class MujocoRobotBackend(SimRobotBackend):
 
 # ----------------------------------------------------------------------------------- the gripper
 
-# Fingers closer than this have closed on nothing (the pads touch each other at 0).
-CLOSED_EMPTY_WIDTH_M = 0.004
 # The fingers count as stopped below this speed (m/s) ...
 FINGER_STILL_MPS = 0.003
 # ... for this long (s); the status is polled this often (s).
@@ -137,7 +135,7 @@ class MujocoGripper(Gripper):
             grip = self.world.grip_state()
         # As the 2F-85 reports it: fingers that closed all the way hold nothing, whatever touches the pads.
         detected = bool(close and grip.touch_l and grip.touch_r and grip.min_force_n >= self.detect_force_n
-                        and grip.width_m >= CLOSED_EMPTY_WIDTH_M)
+                        and grip.width_m >= MIN_HELD_WIDTH_M)
         logger.debug("MuJoCo gripper at %.4f m, object %s (%.1f / %.1f N)", grip.width_m, detected, grip.force_l_n,
                      grip.force_r_n)
         return GripResult(object_detected=detected, width_m=grip.width_m)

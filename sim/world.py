@@ -79,6 +79,9 @@ FINGER_ARMATURE = 0.2
 # the smallest safe time constant (2 steps) keep it at ~0.1 mm for the lightest object.
 GRASP_SOLREF = "0.01 1"
 GRASP_SOLIMP = "0.999 0.9999 0.001"
+# Pads pressing with at least this fraction of the grip force have clamped the object: the grip
+# lock (static friction) engages, and a person's hold can feel the arm pull.
+CLAMP_FRACTION = 0.75
 # Checks run every this many physics steps (contacts, grip, release) / clearance.
 CONTACT_EVERY = 5
 CLEARANCE_EVERY = 10
@@ -568,16 +571,12 @@ class World:
 
     def _weld_force_locked(self) -> float:
         """Force (N) the person's hold (the weld) exerts on the object now: its translational rows."""
-        return self._equality_load(self._weld)[0]
-
-    def _equality_load(self, eq: int) -> tuple[float, float]:
-        """(force N, torque N m) an active weld carries now: its translational and rotational rows."""
         d = self.data
         rows = np.flatnonzero((d.efc_type[:d.nefc] == int(mujoco.mjtConstraint.mjCNSTR_EQUALITY))
-                              & (d.efc_id[:d.nefc] == eq))
-        if rows.size < 6:
-            return 0.0, 0.0
-        return float(np.linalg.norm(d.efc_force[rows[:3]])), float(np.linalg.norm(d.efc_force[rows[3:6]]))
+                              & (d.efc_id[:d.nefc] == self._weld))
+        if rows.size < 3:
+            return 0.0
+        return float(np.linalg.norm(d.efc_force[rows[:3]]))
 
     def _width_locked(self) -> float:
         q = self.data.qpos[self._fing_qadr]
@@ -606,8 +605,8 @@ class World:
 
         MuJoCo gives a box pad on a curved object one contact point, about which the object creeps
         and turns under its own weight (~1 cm/s with a filled cup at 40 N, measured), which a real
-        pad's contact patch does not do. So while both pads press with at least 3/4 of the grip
-        force the object is welded to the gripper, and the weld lets go as Coulomb friction would:
+        pad's contact patch does not do. So while both pads press with at least CLAMP_FRACTION of the
+        grip force the object is welded to the gripper, and the weld lets go as Coulomb friction would:
         when the load the grasp must carry (the object's weight and inertia and what the table or
         anything else pushes on it) exceeds mu * (the pads' normal force), or its torque about the
         pads exceeds that times the pad's half width, or the gripper opens. The weld's own constraint
@@ -621,7 +620,7 @@ class World:
         prev = self._grip_prev
         self._grip_prev = (t, v)
         if not self._gripped:
-            if closing and grip.touch_l and grip.touch_r and grip.min_force_n >= 0.75 * self.cfg.grip_force_n:
+            if closing and grip.touch_l and grip.touch_r and grip.min_force_n >= CLAMP_FRACTION * self.cfg.grip_force_n:
                 self._set_grip_lock(True)
             return
         # The stalled 2F-85 squeezes with its set force; the contact forces of the welded object
@@ -684,7 +683,7 @@ class World:
                 # tear the object out of the fingers (the weld is far stronger than a hand).
                 # Only once the fingers clamp at (nearly) full force: the pads' first push while
                 # they close is not a pull, and letting go then leaves the object loose in them.
-                clamped = grip.min_force_n >= 0.75 * self.cfg.grip_force_n
+                clamped = grip.min_force_n >= CLAMP_FRACTION * self.cfg.grip_force_n
                 pulled = clamped and self._weld_force_locked() >= self.cfg.release_pull_n
                 if pulled or t - self._held_since >= self.cfg.release_delay_s:
                     d.eq_active[self._weld] = 0

@@ -6,6 +6,7 @@ from perception.reconstruction.base import (
     Reconstructor,
     ViewInput,
     gather_views,
+    views_and_wrist,
     wrist_pose,
 )
 from perception.reconstruction.factory import BackendUnavailableError, make_reconstructor
@@ -24,6 +25,7 @@ __all__ = [
     "make_reconstructor",
     "mask_quality",
     "remove_mask_outliers",
+    "views_and_wrist",
     "with_wrist_pose",
     "wrist_pose",
 ]

@@ -128,6 +128,17 @@ def gather_views(frame: StereoFrame, obs: Observation) -> tuple[list[ViewInput],
     return views, ""
 
 
+def views_and_wrist(frame: StereoFrame, obs: Observation) -> tuple[list[ViewInput], Mat4 | None, str]:
+    """What every backend starts from: ``gather_views`` and ``wrist_pose``, with the reason of the
+    first that fails (``([], None, why)`` without usable views, ``(views, None, why)`` without a
+    valid wrist pose). Raises as ``gather_views`` does."""
+    views, reason = gather_views(frame, obs)
+    if not views:
+        return [], None, reason
+    T_base_wrist, reason = wrist_pose(obs)
+    return views, T_base_wrist, reason
+
+
 def wrist_pose(obs: Observation) -> tuple[Mat4 | None, str]:
     """The fused wrist pose of ``obs``, else the first view's; ``(None, reason)`` when none is valid."""
     candidates = [obs.T_base_wrist] + [v.T_base_wrist for v in obs.views]

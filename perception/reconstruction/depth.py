@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from handover.types import Mat4, Observation, Points, StereoFrame, invert, transform_points
 from perception.config import ReconstructionConfig
-from perception.reconstruction.base import ReconstructionResult, Reconstructor, ViewInput, gather_views, wrist_pose
+from perception.reconstruction.base import ReconstructionResult, Reconstructor, ViewInput, views_and_wrist
 from perception.reconstruction.postprocess import finish
 
 logger = logging.getLogger(__name__)
@@ -88,14 +88,13 @@ class DepthReconstructor(Reconstructor):
         wrist pose, or too few valid depth readings. Raises ``ReconstructionInputError`` for a mask
         or depth image whose size differs from its calibration.
         """
-        views, reason = gather_views(frame, obs)
+        views, T_base_wrist, reason = views_and_wrist(frame, obs)
         if not views:
             return ReconstructionResult.empty(reason)
         if not any(v.depth_m is not None for v in views):
             return ReconstructionResult.empty(
                 "depth backend: no view gives depth (set cameras.views[].depth: true)"
             )
-        T_base_wrist, reason = wrist_pose(obs)
         if T_base_wrist is None:
             return ReconstructionResult.empty(reason)
         hand, obj = self.clouds(views, T_base_wrist)

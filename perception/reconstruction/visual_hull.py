@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from handover.types import Mat4, Observation, Points, StereoFrame, invert
 from perception.config import ReconstructionConfig
 from perception.geometry_utils import MIN_DEPTH_M, T_cam_frame, lookup_mask, pixel_indices, project_points
-from perception.reconstruction.base import ReconstructionResult, Reconstructor, ViewInput, gather_views, wrist_pose
+from perception.reconstruction.base import ReconstructionResult, Reconstructor, ViewInput, views_and_wrist
 from perception.reconstruction.postprocess import finish
 
 logger = logging.getLogger(__name__)
@@ -303,10 +303,7 @@ class VisualHullReconstructor(Reconstructor):
         too few points (masks that do not intersect). Raises ``ReconstructionInputError`` for a
         mask or depth image whose size differs from its calibration.
         """
-        views, reason = gather_views(frame, obs)
-        if not views:
-            return ReconstructionResult.empty(reason)
-        T_base_wrist, reason = wrist_pose(obs)
+        views, T_base_wrist, reason = views_and_wrist(frame, obs)
         if T_base_wrist is None:
             return ReconstructionResult.empty(reason)
         occ = self.carve(views, T_base_wrist)

@@ -20,8 +20,7 @@ from perception.reconstruction.base import (
     ReconstructionInputError,
     ReconstructionResult,
     Reconstructor,
-    gather_views,
-    wrist_pose,
+    views_and_wrist,
 )
 from perception.reconstruction.postprocess import finish
 from perception.stereoho.inference import Predictor, load_model, prepare_view
@@ -49,10 +48,7 @@ class StereoHOReconstructor(Reconstructor):
                     model.cfg.codebook_size, model.cfg.embed_dim)
 
     def reconstruct(self, frame: StereoFrame, obs: Observation) -> ReconstructionResult:
-        views, reason = gather_views(frame, obs)
-        if not views:
-            return ReconstructionResult.empty(reason)
-        T_base_wrist, reason = wrist_pose(obs)
+        views, T_base_wrist, reason = views_and_wrist(frame, obs)
         if T_base_wrist is None:
             return ReconstructionResult.empty(reason)
         images = {f.camera: f.image for f in frame.frames}
