@@ -29,7 +29,11 @@ task:
   trial_timeout_s: 60.0          # a whole trial's time limit, waiting to release (s)
   delivery_pose: [0.45, -0.45, 0.20, 0.0, 3.1416, 0.0]   # where the object is put down (UR pose vector)
   keep_grasp_orientation: true   # deliver with the orientation it was grasped in (only the position above is used)
-  place_clearance_m: 0.01        # put the object's lowest reconstructed point this far above the table (m)
+  place_clearance_m: 0.005       # put the object's lowest reconstructed point this far above the table (m)
+  place_contact_force_n: 5.0     # guarded set-down: open when the table pushes back by this (N; 0: open above). A CB3's TCP force estimate is noisy: 10-15 N there
+  place_search_m: 0.04           # how far below the reconstructed foot's table contact the set-down may search for the table (m)
+  place_speed_factor: 0.2        # the set-down descent and the first backout_slow_m of backing out, as a fraction of control.limits.max_speed_mps
+  backout_slow_m: 0.05           # after letting go, the first this far back along the approach axis is slow (m; the pads' length)
   table_z_m: 0.0                 # table top height in the base frame (m)
   home_pose: [0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092]   # where the arm waits and returns to (UR pose vector)
   retract_lift_m: 0.05           # the retract goes back to the standoff and up by this (m)

@@ -37,6 +37,8 @@ class ArmState:
     fault: str = ""  # one sentence for the operator when safety is FAULT
     speed_factor: float = 1.0  # the product of the active speed caps, 0..1
     joints_rad: NDArray[np.float64] | None = None
+    # The robot's TCP force reading (N, base frame, not tared); None when it measures none.
+    tcp_force_base_n: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,11 @@ class Arm(ABC):
     @abstractmethod
     def set_hand_points(self, points_base: Points | None, stamp_s: float) -> None:
         """Hand points (base frame) for the hand speed zone; ``None`` clears them."""
+
+    @abstractmethod
+    def set_speed_factor(self, factor: float) -> float:
+        """The application's speed factor (0..1) on top of the envelope's caps: it can only slow
+        the arm (above 1 counts as 1). Returns the factor in effect. Never blocks."""
 
     @abstractmethod
     def hold(self) -> None:

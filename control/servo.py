@@ -323,6 +323,7 @@ class ServoArm(Arm):
                 fault=message,
                 speed_factor=0.0,
                 joints_rad=prev.joints_rad,
+                tcp_force_base_n=prev.tcp_force_base_n,
             )
 
     def _loop(self) -> None:
@@ -629,4 +630,5 @@ class ServoArm(Arm):
             fault=self._fault,
             speed_factor=factor,
             joints_rad=sample.joints_rad,
+            tcp_force_base_n=sample.tcp_force_base_n,
         )

@@ -282,15 +282,18 @@ class Runtime:
             for i in range(self.first_trial, self.first_trial + self.cfg.run.trials):
                 if self._stop.is_set():
                     break
-                outcome = await self._run_one(i, helpers[1])
-                if outcome is None:
+                result = await self._run_one(i, helpers[1])
+                if result is None:
                     ended = self._stop_reason.endswith("end of stream")
                     code = ExitCode.OK if ended and self.end_of_stream_ok else ExitCode.TASK_FAILED
                     break
+                outcome, record = result
                 if outcome.final_state == "stopped":
                     raise HardwareError("the robot is in a protective or emergency stop; clear it on the "
                                         "teach pendant before the next run")
-                if outcome.outcome != "delivered":
+                # The scored outcome, not the state machine's: a release the scene sees fall over is
+                # "dropped", and the exit code must agree with what the summary prints.
+                if record.outcome != "delivered":
                     code = ExitCode.TASK_FAILED
             if self._camera_error is not None:
                 err = self._camera_error
@@ -320,7 +323,8 @@ class Runtime:
     def stop_reason(self) -> str:
         return self._stop_reason
 
-    async def _run_one(self, index: int, fault_watch: asyncio.Task[None]) -> TrialOutcome | None:
+    async def _run_one(self, index: int,
+                       fault_watch: asyncio.Task[None]) -> tuple[TrialOutcome, TrialRecord] | None:
         """One trial, raced against a stop request and component faults. None when interrupted."""
         setup = self.cell.scene.begin_trial(index) if self.cell.scene is not None else None
         self.cell.perceiver.reset()
@@ -362,7 +366,7 @@ class Runtime:
         self.records.add_trial(record)
         self.records.event("trial_finished", trial=index, outcome=record.outcome, failure=record.failure,
                            handover_t_s=outcome.t_s)
-        return outcome
+        return outcome, record
 
     def _trial_record(self, index: int, out: TrialOutcome, setup: TrialSetup | None) -> TrialRecord:
         scene = self.cell.scene

@@ -75,10 +75,22 @@ class TaskConfig(Section):
     keep_grasp_orientation: bool = True
     # With the held object's reconstruction, the TCP goes down until the object's lowest point is
     # this far above the table top at table_z_m (base frame), instead of delivery_pose's height.
-    # 1 cm: the lowest reconstructed point clear of the hand (see handover.fsm.lowest_object_z) is
-    # the foot to within a voxel; in the sim, 3 cm (plus the hull's reach below the foot) tipped
-    # one delivered container in four over.
-    place_clearance_m: float = Field(default=0.01, ge=0, le=0.3)
+    # The lowest reconstructed point clear of the hand (see handover.fsm.lowest_object_z) lies
+    # 0.5-2 cm below the real foot in the sim, so the foot is that much higher: the guarded
+    # descent below finds the table from here.
+    place_clearance_m: float = Field(default=0.005, ge=0, le=0.3)
+    # The guarded set-down, on a robot that reports its TCP force: from the pose above, the TCP goes
+    # down at place_speed_factor of control.limits.max_speed_mps until the table pushes back by
+    # place_contact_force_n (against the reading when the carry started), at most place_search_m
+    # below where the reconstruction puts the foot on the table; then the fingers open. Opening 1-3 cm above the table (the foot's
+    # error) let a light 80 mm cup in the 85 mm gripper fall and tip over one release in four
+    # (sim). 0 N: open at the pose above, as without a force reading.
+    place_contact_force_n: float = Field(default=5.0, ge=0, le=100)
+    place_search_m: float = Field(default=0.04, ge=0, le=0.2)
+    place_speed_factor: float = Field(default=0.2, gt=0, le=1)
+    # After letting go (or after an abort with the fingers round the object), the first this far
+    # back along the approach axis also goes at place_speed_factor: the pads' length.
+    backout_slow_m: float = Field(default=0.05, ge=0, le=0.3)
     table_z_m: float = Field(default=0.0, ge=-1.0, le=1.0)
     # Where the arm waits and returns to (TCP pose, UR pose vector, base frame).
     home_pose: PoseVec = Field(default=[0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092], min_length=6, max_length=6)

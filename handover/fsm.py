@@ -67,6 +67,8 @@ ENGAGED_STATES = ("standoff", "grasping", "retracting", "delivering")
 HAND_OVERLAP_M = 0.011
 # Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
 SPEED_SMOOTHING = 0.6
+# Within this (m, horizontally) of the set-down spot, the table pushing back ends the carry.
+PLACE_OVER_SPOT_M = 0.02
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
 
@@ -182,12 +184,19 @@ class HandoverTask:
         self._last_arm_sample_s = -float("inf")
         self._fingers_engaged = False
         self._home_waypoints: list[Mat4] = []
+        # The set-down: "above" (moving to the pose above the table), "lowering" (the guarded
+        # descent), "releasing" (the fingers open); the force reading the descent started from.
+        self._place_phase = "above"
+        self._place_tare_n = 0.0
+        self._place_above_z_m = float("nan")
+        self._tracking_retries = 0  # per state, see _after_tracking_error
 
     async def _after_state_change(self, event: Any) -> None:
         now = self.clock()
         src = event.transition.source
         self.outcome.phases_s[src] = self.outcome.phases_s.get(src, 0.0) + (now - self._state_since_s)
         self._state_since_s = now
+        self._tracking_retries = 0
         if src in ENGAGED_STATES:
             self._fingers_engaged = True
         elif src in ("waiting_for_object", "approaching"):
@@ -223,18 +232,30 @@ class HandoverTask:
         if self._object_below_tcp_m is not None:
             # Set the object down instead of dropping it: its lowest point just above the table.
             T[2, 3] = self.cfg.table_z_m + self._object_below_tcp_m + self.cfg.place_clearance_m
+        self._place_phase = "above"
+        force = self.arm.state().tcp_force_base_n
+        self._place_tare_n = float(force[2]) if force is not None else 0.0
         self._command_move(T)
 
     def on_enter_homing(self, event: Any) -> None:
+        self.arm.set_speed_factor(1.0)  # the set-down's slow descent ends here on every path
         self.arm.set_hand_points(None, self.clock())
         self._home_waypoints = [self.home_T]
         if self._fingers_engaged:
             # The fingers are around an object (just released on the table, or in the person's
             # hand after an abort): back out along the approach axis first, then go home. A straight
             # line home swept the open fingers sideways through the object and tipped it over.
-            T = translate_along_z(self.arm.state().T_base_tcp, -self.cfg.standoff_m)
-            T[2, 3] += self.cfg.retract_lift_m
-            self._home_waypoints.insert(0, T)
+            # No lift while backing out: the 2F-85 opens only a few mm wider than a large cup, and
+            # lifting with the pads still beside the rim dragged it over (seen in the sim, 1 in 4
+            # red-cup set-downs). Only never below where the fingers are, for an approach from below.
+            # The first backout_slow_m (the pads' length) goes at the set-down's slow speed: a pad
+            # that touches the rim on the way out nudges the object instead of knocking it over.
+            T_now = self.arm.state().T_base_tcp
+            for back_m in (self.cfg.backout_slow_m, self.cfg.standoff_m):
+                T = translate_along_z(T_now, -back_m)
+                T[2, 3] = max(float(T[2, 3]), float(T_now[2, 3]))
+                self._home_waypoints.insert(-1, T)
+            self.arm.set_speed_factor(self.cfg.place_speed_factor)
         self._command_move(self._home_waypoints.pop(0))
 
     def on_enter_aborted(self, event: Any) -> None:
@@ -350,6 +371,19 @@ class HandoverTask:
         self._last_target = tgt
         return tgt
 
+    def _after_tracking_error(self) -> None:
+        """The control thread dropped the setpoint because the arm fell behind it (a joint at its
+        speed limit near the edge of the reach, seen in the sim on the carry to the table): give
+        a free-space move one fresh start from where the arm stopped, once per state; after that
+        the arm stays held and the move's time-out ends the trial."""
+        if self.state not in ("retracting", "delivering", "homing") or self._move_T is None:
+            return
+        if self._tracking_retries >= 1:
+            return
+        self._tracking_retries += 1
+        log.warning("%s: the arm fell behind its trajectory; restarting the move from where it stopped", self.state)
+        self._move_T = self.arm.set_target(self._move_T, stamp_s=self.clock(), tracking=False)
+
     def _near(self, T_a: Mat4, T_b: Mat4, pos_tol_m: float, rot_tol_rad: float) -> bool:
         d, a = pose_distance(T_a, T_b)
         return d <= pos_tol_m and a <= rot_tol_rad
@@ -361,6 +395,8 @@ class HandoverTask:
         arm = self.arm.state()
         for ev in self.arm.drain_events():
             self.records.event("safety", safety=ev.kind, detail=ev.detail, data=ev.data, event_t_s=ev.t_s)
+            if ev.kind == "tracking_error":
+                self._after_tracking_error()
         if now - self._last_arm_sample_s >= ARM_SAMPLE_PERIOD_S:
             self._last_arm_sample_s = now
             self.records.event("arm", state=self.state, speed_mps=arm.tcp_speed_mps, p_m=arm.T_base_tcp[:3, 3],
@@ -470,8 +506,8 @@ class HandoverTask:
             if self.state == "homing":
                 raise HardwareError(f"the arm did not reach the home pose within {self.cfg.move_timeout_s:.0f} s; "
                                     "check the robot and the home pose in task.home_pose")
-            await self.abort(reason=f"{self.state} took longer than {self.cfg.move_timeout_s:.0f} s",
-                             outcome="dropped" if self.outcome.grasped else "aborted")
+            # Not "dropped": the arm did not get there, whatever it holds (it goes home with it).
+            await self.abort(reason=f"{self.state} took longer than {self.cfg.move_timeout_s:.0f} s")
             return False
         return (arm.settled or not settle) and self._near(arm.T_base_tcp, self._move_T, self.cfg.reach_pos_tol_m,
                                                           self.cfg.reach_rot_tol_rad)
@@ -495,15 +531,65 @@ class HandoverTask:
             self.outcome.delivered = True
             await self.delivered(reason="object released at the delivery pose")
             return
-        if not self.gripper_busy and await self._arrived(now, arm):
-            self.outcome.release_pose = arm.T_base_tcp.copy()
-            self._start_grip("open")
+        if self.gripper_busy or self._place_phase == "releasing":
+            return
+        if self._place_phase == "lowering":
+            await self._step_lowering(now, arm)
+            return
+        force = arm.tcp_force_base_n
+        guarded = force is not None and self.cfg.place_contact_force_n > 0 and self._object_below_tcp_m is not None
+        if guarded and force is not None and self._move_T is not None:
+            # The foot can meet the table before the pose above (the reconstruction put it too
+            # high): over the set-down spot, the table pushing back ends the move there.
+            over_spot = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - self._move_T[:2, 3])) <= PLACE_OVER_SPOT_M
+            push_n = abs(float(force[2]) - self._place_tare_n)
+            if over_spot and push_n >= self.cfg.place_contact_force_n:
+                self.arm.hold()
+                self._place_above_z_m = float(self._move_T[2, 3])
+                self._release(arm, f"on the table before the pose above ({push_n:.1f} N)")
+                return
+        # With the guarded descent the pose above is a waypoint (the arm slows to the descent
+        # speed there instead of stopping); without it the fingers open there, at rest.
+        if not await self._arrived(now, arm, settle=not guarded):
+            return
+        if not guarded or force is None or self._move_T is None:
+            self._release(arm, "above the table")  # no force reading: open at the pose above
+            return
+        # The guarded descent: slowly down until the table pushes back, at most place_search_m
+        # below where the foot should touch (the workspace box's floor still bounds it).
+        self._place_phase = "lowering"
+        self._place_tare_n = float(force[2])
+        self._place_above_z_m = float(self._move_T[2, 3])
+        T = self._move_T.copy()
+        T[2, 3] -= self.cfg.place_clearance_m + self.cfg.place_search_m
+        self.arm.set_speed_factor(self.cfg.place_speed_factor)
+        self._command_move(T)
+
+    async def _step_lowering(self, now: float, arm: ArmState) -> None:
+        force = arm.tcp_force_base_n
+        # The size of the change, not its sign: controllers differ on whether they report the
+        # force on the tool or the force the tool exerts.
+        push_n = abs(float(force[2]) - self._place_tare_n) if force is not None else 0.0
+        if push_n >= self.cfg.place_contact_force_n:
+            self.arm.hold()  # at this speed the stop is within a millimetre
+            self._release(arm, f"on the table ({push_n:.1f} N)")
+        elif force is None or await self._arrived(now, arm):
+            self._release(arm, "at the bottom of the set-down search, no contact felt")
+
+    def _release(self, arm: ArmState, where: str) -> None:
+        self._place_phase = "releasing"
+        self.outcome.release_pose = arm.T_base_tcp.copy()
+        z = float(arm.T_base_tcp[2, 3])
+        self.records.event("release", where=where, z_m=z, below_above_m=self._place_above_z_m - z,
+                           speed_mps=arm.tcp_speed_mps)
+        self._start_grip("open")
 
     async def _step_homing(self, now: float, arm: ArmState) -> None:
         self._grip_done()
         if self._home_waypoints:
             # A waypoint: passing it is enough (the arm need not stop), as for the retract.
             if await self._arrived(now, arm, settle=False):
+                self.arm.set_speed_factor(1.0)  # clear of the object: full speed from here
                 self._command_move(self._home_waypoints.pop(0))
             return
         if await self._arrived(now, arm) and not self.gripper_busy:
@@ -545,6 +631,7 @@ class HandoverTask:
         if self.state != "idle":
             raise RuntimeError("a HandoverTask runs one trial; make a new one for the next")
         self._reset()
+        self.arm.set_speed_factor(1.0)  # whatever a previous trial's last state left
         period_s = 1.0 / self.cfg.tick_hz
         await self._go_home_first(period_s)
         await self.begin(reason="trial started")

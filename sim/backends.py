@@ -67,6 +67,9 @@ class MujocoRobotBackend(SimRobotBackend):
     def _stand_still(self) -> None:
         self.world.set_arm_target(self.world.arm_joints())
 
+    def _tcp_force(self) -> NDArray[np.float64] | None:
+        return self.world.tcp_contact_force_n()
+
     def connect(self) -> None:
         self.world.start()
         super().connect()

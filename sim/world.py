@@ -652,6 +652,30 @@ class World:
             total += f_world if self._is_obj[g2] else -f_world
         return total
 
+    def tcp_contact_force_n(self) -> NDArray[np.float64]:
+        """The force (N, base frame) the surroundings exert on the gripper and the object it holds.
+
+        What a tared wrist force sensor (or the UR's TCP force estimate) reads: contacts on robot
+        geoms from anything that is not the robot, plus, while the pads hold the object, the
+        contacts on the object from anything but the robot (the table under a set-down cup).
+        """
+        with self.lock:
+            m, d = self.model, self.data
+            grip = self._grip_locked()
+            held = self._gripped or (grip.touch_l and grip.touch_r)
+            total = np.zeros(3)
+            for i in range(d.ncon):
+                c = d.contact[i]
+                g1, g2 = int(c.geom1), int(c.geom2)
+                ours1 = self._is_robot[g1] or (held and self._is_obj[g1])
+                ours2 = self._is_robot[g2] or (held and self._is_obj[g2])
+                if ours1 == ours2:
+                    continue
+                mujoco.mj_contactForce(m, d, i, self._f6)
+                f_world = c.frame.reshape(3, 3).T @ self._f6[:3]  # the force geom1 exerts on geom2
+                total += f_world if ours2 else -f_world
+            return total
+
     def _check_contacts(self, t: float) -> None:
         d = self.data
         self._update_grip_lock(self._grip_locked())

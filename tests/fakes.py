@@ -34,6 +34,11 @@ class FakeArm(Arm):
         self.targets: list[tuple[Mat4, bool]] = []
         self.hand_points: np.ndarray | None = None
         self.log: list[str] = []
+        self.speed_factors: list[float] = []
+        # A table the TCP can press on (the force a wrist sensor reads): below table_contact_z_m
+        # it pushes up with table_stiffness_n_per_m; None: the arm measures no force.
+        self.table_contact_z_m: float | None = None
+        self.table_stiffness_n_per_m = 2000.0
         self._lock = threading.Lock()
 
     def start(self) -> None:
@@ -50,6 +55,10 @@ class FakeArm(Arm):
     def set_hand_points(self, points_base, stamp_s):
         self.hand_points = points_base
 
+    def set_speed_factor(self, factor: float) -> float:
+        self.speed_factors.append(min(1.0, max(0.0, float(factor))))
+        return self.speed_factors[-1]
+
     def hold(self) -> None:
         with self._lock:
             self.holds += 1
@@ -62,7 +71,7 @@ class FakeArm(Arm):
         self._t = now
         if self.safety is not SafetyStatus.NORMAL:
             return 0.0
-        step = self.speed_mps * dt
+        step = self.speed_mps * (self.speed_factors[-1] if self.speed_factors else 1.0) * dt
         d = self.target[:3, 3] - self.T[:3, 3]
         n = float(np.linalg.norm(d))
         frac = 1.0 if n <= step else step / n
@@ -75,8 +84,13 @@ class FakeArm(Arm):
         with self._lock:
             speed = self._advance()
             settled = bool(np.allclose(self.T, self.target, atol=1e-6))
+            force = None
+            if self.table_contact_z_m is not None:
+                depth = max(0.0, self.table_contact_z_m - float(self.T[2, 3]))
+                force = np.array([0.0, 0.0, self.table_stiffness_n_per_m * depth])
             return ArmState(t_s=self.clock(), T_base_tcp=self.T.copy(), T_base_cmd=self.target.copy(),
-                            tcp_speed_mps=speed, settled=settled, safety=self.safety, fault=self.fault)
+                            tcp_speed_mps=speed, settled=settled, safety=self.safety, fault=self.fault,
+                            tcp_force_base_n=force)
 
     def drain_events(self) -> list[SafetyEvent]:
         return []

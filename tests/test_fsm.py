@@ -254,3 +254,57 @@ def test_set_down_height_ignores_object_points_inside_the_hand() -> None:
     assert lowest_object_z(np.vstack([cup, under]), None) == pytest.approx(0.27)
     assert lowest_object_z(under, palm) == pytest.approx(0.27)  # everything near the hand: all count
     assert lowest_object_z(np.zeros((0, 3)), palm) is None
+
+
+def person_with_a_cup(foot_below_tcp_m: float):
+    """A still person whose cup's reconstruction reaches ``foot_below_tcp_m`` below the grasp."""
+    import dataclasses
+
+    def script(t: float, i: int) -> HandoverTarget | None:
+        tgt = still_person(t, i)
+        cup = OBJECT_P + np.array([[0.0, 0.0, 0.04], [0.0, 0.0, -foot_below_tcp_m], [0.0, 0.03, -foot_below_tcp_m]])
+        return dataclasses.replace(tgt, object_points_base=cup)
+    return script
+
+
+def _release(events: list[dict]) -> dict:
+    (rel,) = [e for e in events if e["kind"] == "release"]
+    return rel
+
+
+async def test_guarded_set_down_opens_when_the_table_pushes_back(tmp_path: Path) -> None:
+    """The reconstruction puts the foot 5 cm under the TCP; the real cup touches 1.5 cm higher: the
+    descent stops where the table pushes back by place_contact_force_n, slowly, and the fingers open."""
+    arm = FakeArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.5)
+    arm.table_contact_z_m = 0.065  # table_z_m 0 + the real foot 6.5 cm under the TCP
+    out, path, arm, gripper, events = await run(tmp_path, person_with_a_cup(0.05), arm=arm, place_clearance_m=0.02)
+    assert out.outcome == "delivered", out
+    rel = _release(events)
+    assert rel["where"].startswith("on the table")
+    # 5 N at 2000 N/m is 2.5 mm into the fake table; one tick of slack at the descent speed.
+    assert 0.065 - 0.0025 - 0.003 <= rel["z_m"] <= 0.065
+    assert TaskConfig().place_speed_factor in arm.speed_factors and arm.speed_factors[-1] == 1.0
+    # Backing out: first straight back along the approach axis (+x here) with no lift.
+    release_T = out.release_pose
+    after = [T for T, _ in arm.targets if T[0, 3] < release_T[0, 3] - 1e-3]
+    assert after[0][2, 3] == pytest.approx(release_T[2, 3], abs=1e-6)
+    assert after[0][0, 3] == pytest.approx(release_T[0, 3] - TaskConfig().backout_slow_m, abs=1e-6)
+
+
+async def test_guarded_set_down_that_feels_nothing_opens_at_the_bottom_of_the_search(tmp_path: Path) -> None:
+    arm = FakeArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.5)
+    arm.table_contact_z_m = -1.0  # a force reading, but no table within reach
+    out, path, arm, gripper, events = await run(tmp_path, person_with_a_cup(0.05), arm=arm)
+    assert out.outcome == "delivered", out
+    rel = _release(events)
+    cfg = TaskConfig()
+    assert "no contact" in rel["where"]
+    assert rel["z_m"] == pytest.approx(0.05 - cfg.place_search_m, abs=cfg.reach_pos_tol_m)
+
+
+async def test_without_a_force_reading_the_fingers_open_above_the_table(tmp_path: Path) -> None:
+    out, path, arm, gripper, events = await run(tmp_path, person_with_a_cup(0.05))
+    assert out.outcome == "delivered", out
+    rel = _release(events)
+    assert rel["where"] == "above the table"
+    assert rel["z_m"] == pytest.approx(0.05 + TaskConfig().place_clearance_m, abs=TaskConfig().reach_pos_tol_m)

@@ -77,10 +77,11 @@ def test_a_release_that_leaves_the_object_lying_is_not_a_delivery(tmp_path: Path
     person = rt.cell.scene
     measured = person.trial_metrics
     person.trial_metrics = lambda: dataclasses.replace(measured(), placed=False, d_mm=None)  # type: ignore[method-assign]
-    asyncio.run(rt.run())
+    code = asyncio.run(rt.run())
     records.close()
     trial = json.loads((tmp_path / "summary.json").read_text())["trials"][0]
     assert trial["outcome"] == "dropped" and "not resting on the table" in trial["failure"]
+    assert code == ExitCode.TASK_FAILED  # the exit code agrees with the scored outcome
     assert trial["scores"]["G"] == 1.0 and trial["scores"]["D"] == 0.0 and trial["d_mm"] is None
 
 

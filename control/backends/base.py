@@ -26,6 +26,10 @@ class RobotSample:
     safety_detail: str = ""
     # The controller's own TCP speed when it reports one; else the control thread differentiates.
     tcp_speed_mps: float | None = None
+    # The force (N, base frame) from outside on the tool and what it holds, when the robot measures
+    # one (the UR's TCP force; the sim's contacts); None when it does not. Not tared: gravity and
+    # sensor offset are in it, so a user compares it with a reading taken just before.
+    tcp_force_base_n: NDArray[np.float64] | None = None
 
 
 class RobotBackend(ABC):

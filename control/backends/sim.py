@@ -95,6 +95,10 @@ class SimRobotBackend(RobotBackend):
     def _stand_still(self) -> None:
         """Keep the present joints (the kinematic arm does so by itself)."""
 
+    def _tcp_force(self) -> NDArray[np.float64] | None:
+        """The kinematic arm touches nothing and measures no force."""
+        return None
+
     def read(self) -> RobotSample:
         if self._lost or not self._connected:
             raise HardwareError("The simulated robot link was dropped: restart the run.")
@@ -104,6 +108,7 @@ class SimRobotBackend(RobotBackend):
             joints_rad=q,
             safety=self._safety,
             safety_detail=self._safety_detail,
+            tcp_force_base_n=self._tcp_force(),
         )
 
     def servo(self, T_base_tcp: Mat4) -> bool:

@@ -239,8 +239,13 @@ class URRtdeBackend(RobotBackend):
         T[:3, 3] = pose[:3]
         speed_vec = list(rx.getActualTCPSpeed())
         speed = math.sqrt(sum(v * v for v in speed_vec[:3])) if len(speed_vec) >= 3 else None
+        # The controller's TCP force estimate, base frame (the e-Series from its wrist sensor, a CB3
+        # from the joint currents, noisier): the set-down feels the table with it.
+        wrench = list(rx.getActualTCPForce())
+        force = np.asarray(wrench[:3], dtype=np.float64) if len(wrench) >= 3 else None
         safety, detail = self._safety(rx)
-        return RobotSample(T_base_tcp=T, joints_rad=np.asarray(q), safety=safety, safety_detail=detail, tcp_speed_mps=speed)
+        return RobotSample(T_base_tcp=T, joints_rad=np.asarray(q), safety=safety, safety_detail=detail,
+                           tcp_speed_mps=speed, tcp_force_base_n=force)
 
     def _lost(self) -> str:
         return (

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 class FakeRobot:
     pose: list[float] = field(default_factory=lambda: [0.35, 0.1, 0.25, 3.14159, 0.0, 0.0])
     q: list[float] = field(default_factory=lambda: [3.14, -1.9, 1.9, -1.57, -1.57, 0.0])
+    tcp_force: list[float] = field(default_factory=lambda: [0.0] * 6)  # base frame, N and N m
     connected: bool = True
     protective: bool = False
     emergency: bool = False
@@ -100,6 +101,9 @@ class FakeReceive:
 
     def getActualTCPSpeed(self) -> list[float]:
         return [0.0] * 6
+
+    def getActualTCPForce(self) -> list[float]:
+        return list(self.r.tcp_force) if self.r.connected else []
 
     def isProtectiveStopped(self) -> bool:
         return self.r.protective

@@ -207,3 +207,18 @@ def test_servo_arguments_stay_in_ur_rtde_ranges() -> None:
     with pytest.raises(ValueError):
         _cfg(servo_gain=50.0)
     assert np.isfinite(robot.pose).all()
+
+
+def test_the_controllers_tcp_force_reaches_the_arm_state() -> None:
+    """The set-down feels the table through getActualTCPForce (base frame, N): it must arrive in
+    the published state unchanged, every cycle."""
+    robot = FakeRobot()
+    arm = _fake_arm(robot)
+    arm.start()
+    try:
+        robot.tcp_force = [0.5, -0.2, 12.0, 0.0, 0.0, 0.0]
+        assert wait_until(lambda: arm.state().tcp_force_base_n is not None
+                          and arm.state().tcp_force_base_n[2] == 12.0, 0.5)
+        np.testing.assert_allclose(arm.state().tcp_force_base_n, [0.5, -0.2, 12.0])
+    finally:
+        arm.close()

@@ -283,3 +283,34 @@ def test_a_held_filled_cup_neither_creeps_nor_stays_stuck_in_the_fingers():
         assert float(np.linalg.norm(in_tcp()[:3, 3] - start[:3, 3])) > 0.05  # it fell out: released
     finally:
         w.stop()
+
+
+def test_the_arm_feels_the_table_under_a_held_cup():
+    """The TCP force reading (what a wrist sensor sees) stays near zero through the carry and
+    pushes up once the held cup's foot is pressed onto the table: the guarded set-down's signal."""
+    w = make_world()
+    arrive(w)
+    T = grasp_pose(w)
+    w.set_arm_joints(ik_home_branch(T))
+    gripper = MujocoGripper(w, GripperConfig())
+    gripper.activate()
+    try:
+        assert gripper.grasp().object_detected
+        assert _wait(lambda: w.released, 1.0), "the person did not let go"
+        above = T.copy()
+        above[:3, 3] = [0.45, -0.45, 0.2]
+        _move_in_steps(w, T, above, 20)
+        t_end = w.trial_time()
+        assert _wait(lambda: w.trial_time() > t_end + 0.3, 10.0)
+        in_air = w.tcp_contact_force_n()
+        foot_below_tcp_m = float(w.tcp_pose()[2, 3] - w.truth().T_base_object[2, 3])
+        pressed = above.copy()
+        pressed[2, 3] = foot_below_tcp_m - 0.005  # the foot 5 mm into the table
+        _move_in_steps(w, above, pressed, 20)
+        t_end = w.trial_time()
+        assert _wait(lambda: w.trial_time() > t_end + 0.1, 10.0)
+        on_table = w.tcp_contact_force_n()
+        assert np.linalg.norm(in_air) < 1.0, in_air
+        assert on_table[2] > 5.0, on_table
+    finally:
+        w.stop()
