@@ -382,7 +382,7 @@ class HandoverTask:
             return
         self._tracking_retries += 1
         log.warning("%s: the arm fell behind its trajectory; restarting the move from where it stopped", self.state)
-        self._move_T = self.arm.set_target(self._move_T, stamp_s=self.clock(), tracking=False)
+        self._command_move(self._move_T)
 
     def _near(self, T_a: Mat4, T_b: Mat4, pos_tol_m: float, rot_tol_rad: float) -> bool:
         d, a = pose_distance(T_a, T_b)
@@ -536,44 +536,48 @@ class HandoverTask:
         if self._place_phase == "lowering":
             await self._step_lowering(now, arm)
             return
-        force = arm.tcp_force_base_n
-        guarded = force is not None and self.cfg.place_contact_force_n > 0 and self._object_below_tcp_m is not None
-        if guarded and force is not None and self._move_T is not None:
+        push_n = self._table_push_n(arm)
+        guarded = push_n is not None and self.cfg.place_contact_force_n > 0 and self._object_below_tcp_m is not None
+        T_above = self._move_T
+        if guarded and push_n is not None and T_above is not None:
             # The foot can meet the table before the pose above (the reconstruction put it too
             # high): over the set-down spot, the table pushing back ends the move there.
-            over_spot = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - self._move_T[:2, 3])) <= PLACE_OVER_SPOT_M
-            push_n = abs(float(force[2]) - self._place_tare_n)
+            over_spot = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - T_above[:2, 3])) <= PLACE_OVER_SPOT_M
             if over_spot and push_n >= self.cfg.place_contact_force_n:
                 self.arm.hold()
-                self._place_above_z_m = float(self._move_T[2, 3])
+                self._place_above_z_m = float(T_above[2, 3])
                 self._release(arm, f"on the table before the pose above ({push_n:.1f} N)")
                 return
         # With the guarded descent the pose above is a waypoint (the arm slows to the descent
         # speed there instead of stopping); without it the fingers open there, at rest.
         if not await self._arrived(now, arm, settle=not guarded):
             return
-        if not guarded or force is None or self._move_T is None:
+        if not guarded or arm.tcp_force_base_n is None or T_above is None:
             self._release(arm, "above the table")  # no force reading: open at the pose above
             return
         # The guarded descent: slowly down until the table pushes back, at most place_search_m
         # below where the foot should touch (the workspace box's floor still bounds it).
         self._place_phase = "lowering"
-        self._place_tare_n = float(force[2])
-        self._place_above_z_m = float(self._move_T[2, 3])
-        T = self._move_T.copy()
+        self._place_tare_n = float(arm.tcp_force_base_n[2])
+        self._place_above_z_m = float(T_above[2, 3])
+        T = T_above.copy()
         T[2, 3] -= self.cfg.place_clearance_m + self.cfg.place_search_m
         self.arm.set_speed_factor(self.cfg.place_speed_factor)
         self._command_move(T)
 
-    async def _step_lowering(self, now: float, arm: ArmState) -> None:
+    def _table_push_n(self, arm: ArmState) -> float | None:
+        """How far (N) the vertical TCP force has moved from the set-down's reference reading;
+        None when the robot measures no force. The size of the change, not its sign: controllers
+        differ on whether they report the force on the tool or the force the tool exerts."""
         force = arm.tcp_force_base_n
-        # The size of the change, not its sign: controllers differ on whether they report the
-        # force on the tool or the force the tool exerts.
-        push_n = abs(float(force[2]) - self._place_tare_n) if force is not None else 0.0
-        if push_n >= self.cfg.place_contact_force_n:
+        return abs(float(force[2]) - self._place_tare_n) if force is not None else None
+
+    async def _step_lowering(self, now: float, arm: ArmState) -> None:
+        push_n = self._table_push_n(arm)
+        if push_n is not None and push_n >= self.cfg.place_contact_force_n:
             self.arm.hold()  # at this speed the stop is within a millimetre
             self._release(arm, f"on the table ({push_n:.1f} N)")
-        elif force is None or await self._arrived(now, arm):
+        elif push_n is None or await self._arrived(now, arm):
             self._release(arm, "at the bottom of the set-down search, no contact felt")
 
     def _release(self, arm: ArmState, where: str) -> None:

@@ -405,6 +405,7 @@ class World:
         self._is_hand[self.hand_geoms] = True
         self._is_obj = np.zeros(m.ngeom, bool)
         self._is_obj[self.object_geoms] = True
+        self._is_robot_or_obj = self._is_robot | self._is_obj  # the tool with what it holds
         # Segmentation labels per geom: 1 hand (palm and fingers, not the forearm), 2 object.
         self.geom_label = np.zeros(m.ngeom, np.uint8)
         self.geom_label[[i for i, n in enumerate(names) if n.startswith("hand_")]] = 1
@@ -638,19 +639,25 @@ class World:
                       "closing" if closing else "opening")
             self._set_grip_lock(False)
 
-    def _external_force_locked(self) -> NDArray[np.float64]:
-        """Sum (N, world frame) of the contact forces on the object from anything but the robot."""
+    def _contact_force_locked(self, on: NDArray[np.bool_],
+                              ignore: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+        """Sum (N, world frame) of the contact forces on the geoms in ``on`` from the geoms not in
+        it (and, with ``ignore``, not in that either). Call with ``lock`` held."""
         m, d = self.model, self.data
         total = np.zeros(3)
         for i in range(d.ncon):
             c = d.contact[i]
             g1, g2 = int(c.geom1), int(c.geom2)
-            if self._is_obj[g1] == self._is_obj[g2] or self._is_robot[g1] or self._is_robot[g2]:
+            if on[g1] == on[g2] or (ignore is not None and ignore[g2 if on[g1] else g1]):
                 continue
             mujoco.mj_contactForce(m, d, i, self._f6)
             f_world = c.frame.reshape(3, 3).T @ self._f6[:3]  # the force geom1 exerts on geom2
-            total += f_world if self._is_obj[g2] else -f_world
+            total += f_world if on[g2] else -f_world
         return total
+
+    def _external_force_locked(self) -> NDArray[np.float64]:
+        """Sum (N, world frame) of the contact forces on the object from anything but the robot."""
+        return self._contact_force_locked(self._is_obj, ignore=self._is_robot)
 
     def tcp_contact_force_n(self) -> NDArray[np.float64]:
         """The force (N, base frame) the surroundings exert on the gripper and the object it holds.
@@ -660,21 +667,11 @@ class World:
         contacts on the object from anything but the robot (the table under a set-down cup).
         """
         with self.lock:
-            m, d = self.model, self.data
-            grip = self._grip_locked()
-            held = self._gripped or (grip.touch_l and grip.touch_r)
-            total = np.zeros(3)
-            for i in range(d.ncon):
-                c = d.contact[i]
-                g1, g2 = int(c.geom1), int(c.geom2)
-                ours1 = self._is_robot[g1] or (held and self._is_obj[g1])
-                ours2 = self._is_robot[g2] or (held and self._is_obj[g2])
-                if ours1 == ours2:
-                    continue
-                mujoco.mj_contactForce(m, d, i, self._f6)
-                f_world = c.frame.reshape(3, 3).T @ self._f6[:3]  # the force geom1 exerts on geom2
-                total += f_world if ours2 else -f_world
-            return total
+            held = self._gripped
+            if not held:
+                grip = self._grip_locked()
+                held = grip.touch_l and grip.touch_r
+            return self._contact_force_locked(self._is_robot_or_obj if held else self._is_robot)
 
     def _check_contacts(self, t: float) -> None:
         d = self.data
