@@ -72,23 +72,35 @@ def _with_deadline(fn: Callable[[], T], timeout_s: float, what: str) -> T:
     return box["result"]
 
 
+def _no_control(host: str) -> Any:
+    raise HardwareError("the robot was opened without the control interface")
+
+
 class RtdeRobot:
     """A UR arm over ur-rtde. ``with_control`` opens the control interface too (for --auto)."""
 
-    def __init__(self, host: str, *, with_control: bool, timeout_s: float = 5.0) -> None:
-        """Connects (blocks up to ``timeout_s`` per interface). Raises ``HardwareError``."""
-        try:
-            import rtde_receive
-            if with_control:
-                import rtde_control
-        except ImportError as exc:
-            raise HardwareError(f"the ur-rtde package is not importable ({exc}); reinstall the project with make") from None
+    def __init__(self, host: str, *, with_control: bool, timeout_s: float = 5.0,
+                 interfaces: tuple[Callable[[str], Any], Callable[[str], Any]] | None = None) -> None:
+        """Connects (blocks up to ``timeout_s`` per interface). Raises ``HardwareError``.
+
+        ``interfaces``: the (receive, control) constructors, ur-rtde's by default (tests pass fakes).
+        """
+        if interfaces is None:
+            try:
+                import rtde_receive
+                if with_control:
+                    import rtde_control
+            except ImportError as exc:
+                raise HardwareError(f"the ur-rtde package is not importable ({exc}); reinstall the project with make") from None
+            interfaces = (rtde_receive.RTDEReceiveInterface,
+                          rtde_control.RTDEControlInterface if with_control else _no_control)
+        open_receive, open_control = interfaces
         self.host = host
-        self._receive = _with_deadline(lambda: rtde_receive.RTDEReceiveInterface(host), timeout_s,
+        self._receive = _with_deadline(lambda: open_receive(host), timeout_s,
                                        f"connecting to the RTDE receive interface at {host}")
         self._control = None
         if with_control:
-            self._control = _with_deadline(lambda: rtde_control.RTDEControlInterface(host), timeout_s,
+            self._control = _with_deadline(lambda: open_control(host), timeout_s,
                                            f"connecting to the RTDE control interface at {host}")
 
     def tcp_pose(self) -> Mat4:
@@ -140,8 +152,7 @@ class RtdeRobot:
     def close(self) -> None:
         if self._control is not None:
             try:
-                if not self._control.stopL(STOP_DECEL_MPS2):
-                    logger.warning("stopL was refused while closing")
+                self._control.stopL(STOP_DECEL_MPS2)  # returns None (ur-rtde 1.6): nothing to check
                 self._control.stopScript()
                 self._control.disconnect()
             except RuntimeError as exc:
