@@ -226,7 +226,8 @@ class FakeControl:
         return datetime.timedelta(seconds=time.monotonic())
 
     def waitPeriod(self, arg0: datetime.timedelta) -> None:
-        left = arg0.total_seconds() + self.r.period_s - time.monotonic()
+        start_s = arg0.total_seconds() if isinstance(arg0, datetime.timedelta) else float(arg0)
+        left = start_s + self.r.period_s - time.monotonic()
         if left > 0:
             time.sleep(left)
 

@@ -99,8 +99,8 @@ def matches_type(value: Any, type_str: str) -> bool:
         return isinstance(value, str)
     if type_str == "None":
         return value is None
-    if type_str == "datetime.timedelta":
-        return isinstance(value, datetime.timedelta)
+    if type_str == "datetime.timedelta":  # pybind11's chrono caster also takes a float (seconds)
+        return isinstance(value, (datetime.timedelta, float))
     m = re.match(r"^list\[(.+)\]$", type_str)
     if m is not None:  # pybind11's list caster takes any sequence but a string
         if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
