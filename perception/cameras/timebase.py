@@ -2,9 +2,8 @@
 
 Live cameras: a stamp in librealsense's ``global_time`` or ``system_time`` domain is host wall time
 (ms), converted with the current wall-minus-monotonic offset. A ``hardware_clock`` stamp (the
-camera's own counter) is mapped with the smallest arrival-minus-capture offset seen in a sliding
-window (the minimum latency is the best estimate of the clock offset, and the window follows
-drift).
+camera's own counter) is mapped through the lower envelope of the arrival-minus-capture offsets in
+a sliding window, drift included (``TimestampMapper``); a jump of the camera clock restarts it.
 
 Recordings: every camera of one recording shares a ``PlaybackTimebase``; the first frame read by
 any of them defines the origin, so the views keep their recorded relative timing (what stereo sync
@@ -15,31 +14,76 @@ as they are read.
 
 from __future__ import annotations
 
+import logging
+import math
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 
+import numpy as np
+
+log = logging.getLogger(__name__)
+
 
 class TimestampMapper:
-    """Maps one live camera's frame stamps (ms, any librealsense domain) onto ``clock`` seconds."""
+    """Maps one live camera's frame stamps (ms, any librealsense domain) onto ``clock`` seconds.
+
+    A ``hardware_clock`` stamp h is mapped to ``h + offset(h)``, the offset being the lower envelope
+    of the arrival-minus-stamp offsets in the window: a line through the smallest offset of each
+    half of the window (its slope is the camera clock's drift against ours, some 10-200 ppm),
+    lowered until no sample lies under it. Arrival latency only ever adds, so the envelope tracks
+    capture time plus the smallest latency seen (the same for every camera of one model), not the
+    jitter. A stamp that goes backwards or would map later than its own arrival is a clock jump
+    (a device reset): the window starts afresh. Mapped times never go backwards.
+    """
+
+    MIN_HALF = 10  # samples per half-window before the drift is estimated
+    MAX_DRIFT = 1e-3  # a slope beyond 1000 ppm is noise, not drift
 
     def __init__(self, clock: Callable[[], float] = time.monotonic, window: int = 300,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time, jump_s: float = 0.05) -> None:
         self._clock = clock
         self._wall = wall
-        self._offsets: deque[float] = deque(maxlen=window)
+        self._jump_s = jump_s
+        self._stamps: deque[float] = deque(maxlen=window)  # camera clock, s
+        self._offsets: deque[float] = deque(maxlen=window)  # arrival - stamp, s
+        self._last_mapped = -math.inf
+        self.jumps = 0
 
     def reset(self) -> None:
         """Forget the hardware-clock offset (the device restarted its counter, e.g. after a reconnect)."""
+        self._stamps.clear()
         self._offsets.clear()
+
+    def _offset_at(self, h_s: float) -> float:
+        h = np.fromiter(self._stamps, np.float64)
+        o = np.fromiter(self._offsets, np.float64)
+        slope = 0.0
+        half = h.size // 2
+        if half >= self.MIN_HALF:
+            i, j = int(np.argmin(o[:half])), half + int(np.argmin(o[half:]))
+            if h[j] > h[i]:
+                slope = float(np.clip((o[j] - o[i]) / (h[j] - h[i]), -self.MAX_DRIFT, self.MAX_DRIFT))
+        return float(np.min(o + slope * (h_s - h)))
 
     def map(self, stamp_ms: float, domain: str) -> float:
         now = self._clock()
+        stamp_s = stamp_ms / 1000.0
         if domain in ("global_time", "system_time"):
-            return stamp_ms / 1000.0 - (self._wall() - now)
-        self._offsets.append(now - stamp_ms / 1000.0)
-        return stamp_ms / 1000.0 + min(self._offsets)
+            mapped = stamp_s - (self._wall() - now)
+        else:
+            if self._stamps and (stamp_s <= self._stamps[-1] or stamp_s + self._offset_at(stamp_s) > now + self._jump_s):
+                log.warning("camera clock jumped (%.3f s after %.3f s); re-estimating its offset", stamp_s, self._stamps[-1])
+                self.reset()
+                self.jumps += 1
+            self._stamps.append(stamp_s)
+            self._offsets.append(now - stamp_s)
+            mapped = stamp_s + self._offset_at(stamp_s)
+        # A newly found smaller latency lowers the offset; never let that reorder frames.
+        mapped = max(mapped, self._last_mapped + 1e-6)
+        self._last_mapped = mapped
+        return mapped
 
 
 MAX_GAP_S = 1.0
