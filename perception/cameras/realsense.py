@@ -6,10 +6,7 @@ to colour; stamps are the frames' hardware/global-time stamps mapped onto the pr
 the serial comes back, with bounded retries (``reconnect_attempts`` x ``reconnect_wait_s``), and
 raises ``HardwareError`` after that.
 
-Recordings (``RealSensePlaybackCamera``): a rosbag2 ``.db3`` (what librealsense 2.59's recorder
-writes) or a ROS1 ``.bag`` file, loaded as a playback device with ``set_real_time(False)``: playback
-never skips a frame, however slow the reader; pacing to the recorded stamps is the shared
-``PlaybackTimebase``'s job. The end of the file is ``EndOfStream``.
+Recordings (``RealSensePlaybackCamera``, in ``realsense_playback``): ``.db3`` and ``.bag`` files.
 
 pyrealsense2 is imported only when one of these classes is opened.
 """
@@ -132,27 +129,56 @@ class _PipelineDevice:
         dev = profile.get_device()
         for sensor in dev.query_sensors():  # host-clock stamps for every stream, when supported
             if sensor.supports(rs.option.global_time_enabled):
-                sensor.set_option(rs.option.global_time_enabled, 1)
+                try:
+                    sensor.set_option(rs.option.global_time_enabled, 1)
+                except RuntimeError as exc:  # read-only on some firmware: hardware stamps are mapped instead
+                    log.info("RealSense %s: global time stays off (%s)", self.serial, exc)
         self._scale = _depth_scale(dev) if self.depth else 0.001
         self._align = rs.align(rs.stream.color) if self.depth else None
+        self._last_number = -1
         self._pipe = pipe
 
     def wait(self, timeout_s: float) -> RawFrames | None:
-        ok, frames = self._pipe.try_wait_for_frames(max(1, int(timeout_s * 1000)))
-        if not ok:
-            return None
-        if self._align is not None:
-            frames = self._align.process(frames)
-        color = frames.get_color_frame()
-        if not color:
-            return None
-        depth_m = None
-        if self.depth:
-            d = frames.get_depth_frame()
-            if d:
-                depth_m = np.asanyarray(d.get_data()).astype(np.float32) * np.float32(self._scale)
-        return RawFrames(_color_rgb(self.rs, color), depth_m, float(color.get_timestamp()),
-                         color.get_frame_timestamp_domain().name, int(color.get_frame_number()))
+        """The next colour frame (with the depth frame of the same capture, aligned), or None when
+        none came within ``timeout_s``. Raises ``RuntimeError`` as librealsense does for a lost device.
+
+        The pipeline's syncer hands out a frameset whenever either stream delivers, so one colour
+        frame can come twice, first beside the previous capture's depth: a colour frame is given
+        once, with a depth frame stamped within half a frame period of it, else without depth.
+        """
+        deadline = time.monotonic() + timeout_s
+        held: RawFrames | None = None
+        while True:
+            left_ms = int((deadline - time.monotonic()) * 1000)
+            if left_ms <= 0:
+                return held
+            ok, frames = self._pipe.try_wait_for_frames(max(1, left_ms if held is None else min(left_ms, self._pair_wait_ms())))
+            if not ok:
+                return held
+            color = frames.get_color_frame()
+            if not color:
+                continue
+            number = int(color.get_frame_number())
+            if number == self._last_number and held is None:
+                continue  # this colour frame was given already
+            if held is not None and number != held.number:
+                return held  # a new capture came first: its predecessor goes without depth (rare)
+            depth_m, paired = None, not self.depth
+            if self.depth:
+                d = frames.get_depth_frame()
+                if d and abs(float(d.get_timestamp()) - float(color.get_timestamp())) <= 500.0 / self.fps:
+                    aligned = self._align.process(frames).get_depth_frame()
+                    depth_m = np.asanyarray(aligned.get_data()).astype(np.float32) * np.float32(self._scale)
+                    paired = True
+            raw = RawFrames(_color_rgb(self.rs, color), depth_m, float(color.get_timestamp()),
+                            color.get_frame_timestamp_domain().name, number)
+            self._last_number = number
+            if paired:
+                return raw
+            held = raw  # wait a moment for this capture's depth frame
+
+    def _pair_wait_ms(self) -> int:
+        return max(1, int(1000.0 / self.fps))
 
     def stop(self) -> None:
         if self._pipe is not None:
@@ -271,116 +297,5 @@ def _safe_serials() -> list[str]:
         return []
 
 
-class RealSensePlaybackCamera(Camera):
-    """One camera's RealSense recording (``.db3`` or ``.bag``) played back without skipping frames.
-
-    The playback device's colour sensor delivers into a small blocking queue: with
-    ``set_real_time(False)`` a full queue pauses the playback, so no frame is dropped however slow
-    the reader (``rs.pipeline`` keeps only the newest frames and loses the rest). Colour only:
-    recorded depth is not played back yet.
-    """
-
-    QUEUE_FRAMES = 4
-
-    def __init__(self, calibration: CameraCalibration, path: str | Path, *, timebase: PlaybackTimebase | None = None) -> None:
-        super().__init__(calibration)
-        self.path = Path(path)
-        self.timebase = timebase or PlaybackTimebase()
-        self._dev: Any = None
-        self._sensor: Any = None
-        self._playback: Any = None
-        self._queue: queue.Queue[tuple[NDArray[np.uint8], float, str]] = queue.Queue(maxsize=self.QUEUE_FRAMES)
-        self._closing = threading.Event()
-        self._index = 0
-        self._rec_origin: float | None = None
-        self._error: str | None = None
-
-    def open(self) -> None:
-        p = self.path
-        if not p.is_file():
-            raise InputError(f"camera {self.name}: recording {p} does not exist")
-        if p.stat().st_size == 0:
-            raise InputError(f"camera {self.name}: recording {p} is empty")
-        if p.suffix.lower() not in (".db3", ".bag"):
-            raise InputError(f"camera {self.name}: recording {p} is not a RealSense recording (.db3 or .bag)")
-        rs = import_pyrealsense2()
-        self._rs = rs
-        try:
-            dev = rs.context().load_device(str(p))
-            playback = dev.as_playback()
-            playback.set_real_time(False)
-            profiles = [(s, prof) for s in dev.query_sensors() for prof in s.get_stream_profiles()
-                        if prof.stream_type() == rs.stream.color]
-        except RuntimeError as exc:
-            raise InputError(f"camera {self.name}: recording {p} cannot be read, it is corrupt or not a "
-                             f"RealSense recording ({exc})") from None
-        if not profiles:
-            raise InputError(f"camera {self.name}: recording {p} has no colour stream")
-        sensor, prof = profiles[0]
-        vsp = prof.as_video_stream_profile()
-        c = self.calibration
-        if (vsp.width(), vsp.height()) != (c.width, c.height):
-            raise InputError(f"camera {self.name}: recording {p} is {vsp.width()}x{vsp.height()} but its "
-                             f"calibration is for {c.width}x{c.height}")
-
-        def on_frame(frame: Any) -> None:  # the playback thread: copy, then wait for room (back-pressure)
-            try:
-                item = (_color_rgb(rs, frame), float(frame.get_timestamp()), frame.get_frame_timestamp_domain().name)
-            except Exception as exc:  # never raise into librealsense
-                self._error = str(exc)
-                return
-            while not self._closing.is_set():
-                try:
-                    self._queue.put(item, timeout=0.1)
-                    return
-                except queue.Full:
-                    continue
-
-        try:
-            sensor.open(prof)
-            sensor.start(on_frame)
-        except RuntimeError as exc:
-            raise InputError(f"camera {self.name}: recording {p} cannot be played ({exc})") from None
-        self._dev, self._sensor, self._playback = dev, sensor, playback
-
-    def read(self, timeout_s: float) -> CameraFrame:
-        if self._sensor is None:
-            raise InputError(f"camera {self.name}: read before open")
-        deadline = time.monotonic() + timeout_s
-        while True:
-            if self._error is not None:
-                raise InputError(f"camera {self.name}: recording {self.path} cannot be decoded ({self._error})")
-            try:
-                image, stamp_ms, domain = self._queue.get(timeout=POLL_MS / 1000.0)
-                break
-            except queue.Empty:
-                pass
-            if self._playback.current_status() == self._rs.playback_status.stopped and self._queue.empty():
-                raise EndOfStream(f"{self.path}: {self._index} frames")
-            if time.monotonic() >= deadline:
-                raise TimeoutError(f"camera {self.name}: recording {self.path} delivered no frame for {timeout_s:.1f} s")
-        t_s = self.timebase.stamp(self._recorded_s(stamp_ms, domain))
-        self.timebase.wait(t_s)
-        frame = CameraFrame(camera=self.name, index=self._index, t_s=t_s, image=image)
-        self._index += 1
-        return frame
-
-    def _recorded_s(self, stamp_ms: float, domain: str) -> float:
-        """Recorded time: host-clock stamps are shared by the views; a hardware counter starts at our first frame."""
-        stamp_s = stamp_ms / 1000.0
-        if domain in ("global_time", "system_time"):
-            return stamp_s
-        if self._rec_origin is None:
-            self._rec_origin = stamp_s
-        return stamp_s - self._rec_origin
-
-    def close(self) -> None:
-        self._closing.set()
-        if self._sensor is not None:
-            for step in (self._sensor.stop, self._sensor.close):
-                try:
-                    step()
-                except RuntimeError:
-                    pass
-            self._sensor = None
-        self._dev = None
+# The recordings' camera lives beside this one (kept importable from here).
+from perception.cameras.realsense_playback import RealSensePlaybackCamera  # noqa: E402,F401

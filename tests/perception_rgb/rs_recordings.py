@@ -93,11 +93,11 @@ def write_realsense_recording(path: str | Path, colour: list[np.ndarray], depth_
 
 
 def colour_frames(n: int, w: int, h: int, offset: int = 0) -> list[np.ndarray]:
-    """Frame ``i``: red channel ``20 i + offset``, a green box in the top-left quarter."""
+    """Frame ``i``: red channel ``10 i + offset`` (mod 256), a green box in the top-left quarter."""
     out = []
     for i in range(n):
         img = np.zeros((h, w, 3), np.uint8)
-        img[..., 0] = 20 * i + offset
+        img[..., 0] = (10 * i + offset) % 256
         img[h // 4: h // 2, w // 4: w // 2] = (0, 200, 50)
         out.append(img)
     return out
