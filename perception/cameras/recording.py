@@ -170,12 +170,37 @@ class _FileCamera(Camera):
         self._index = 0
         self._stamps: NDArray[np.float64] | None = None
         self._depth_files: list[Path] | None = None
+        self._depth_by_stem: dict[str, Path] = {}
+        self._depth_named = True
 
     def _open_common(self) -> None:
         if self.rec.timestamps is not None:
             self._stamps = _read_timestamps(self.rec.timestamps, self.name)
         if self.rec.depth is not None:
             self._depth_files = sorted(p for p in self.rec.depth.iterdir() if p.suffix.lower() == ".png")
+            self._depth_by_stem = {p.stem: p for p in self._depth_files}
+            self._depth_named = any(self._frame_stem(k) in self._depth_by_stem for k in range(3))
+
+    def _frame_stem(self, i: int) -> str:
+        """The name frame ``i``'s depth image has (``record`` names both after the stereo frame number)."""
+        return f"{i:06d}"
+
+    def _depth(self, i: int) -> NDArray[np.float32] | None:
+        """Frame ``i``'s depth (m) from the depth folder: the PNG named like the frame; in folders whose
+        names follow no frame (made elsewhere), the i-th in name order. None where there is none."""
+        if self._depth_files is None:
+            return None
+        if self._depth_named:
+            path = self._depth_by_stem.get(self._frame_stem(i))
+        else:
+            path = self._depth_files[i] if i < len(self._depth_files) else None
+        if path is None:
+            return None
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.ndim != 2 or raw.dtype != np.uint16:
+            raise InputError(f"camera {self.name}: depth image {path} cannot be decoded as a 16-bit depth PNG (mm)")
+        self._check_size(raw, f"depth image {path.name}")
+        return raw.astype(np.float32) * np.float32(0.001)
 
     def _check_size(self, image: NDArray[np.uint8], what: str) -> None:
         c = self.calibration
@@ -192,12 +217,7 @@ class _FileCamera(Camera):
             rec_s = float(self._stamps[i])
         else:
             rec_s = i / self.fps
-        depth = None
-        if self._depth_files is not None and i < len(self._depth_files):
-            raw = cv2.imread(str(self._depth_files[i]), cv2.IMREAD_UNCHANGED)
-            if raw is None or raw.ndim != 2:
-                raise InputError(f"camera {self.name}: depth image {self._depth_files[i]} cannot be decoded")
-            depth = raw.astype(np.float32) * np.float32(0.001)
+        depth = self._depth(i)
         t_s = self.timebase.stamp(rec_s)
         self.timebase.wait(t_s)
         self._index += 1
@@ -263,6 +283,9 @@ class ImageFolderCamera(_FileCamera):
             raise InputError(f"camera {self.name}: image folder {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
         self._load(0)  # the first image must decode and have the calibrated size
         self._open_common()
+
+    def _frame_stem(self, i: int) -> str:
+        return self._files[i].stem if i < len(self._files) else f"{i:06d}"
 
     def _load(self, i: int) -> NDArray[np.uint8]:
         p = self._files[i]
