@@ -33,11 +33,11 @@ $(VENV)/.installed: pyproject.toml Makefile | system
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q -e ".[dev,viz]"
 	# mediapipe declares jax and opencv-contrib-python, which Hands does not need and which would put
 	# a second OpenCV build beside the headless one: install it alone, its real deps come from pyproject.
 	$(PY) -m pip install -q --no-deps "$(MEDIAPIPE_SPEC)"
-	$(PY) -c "import cv2, torch, mujoco, rtde_control, pyrealsense2, ruckig, transitions, mediapipe"
+	$(PY) -c "import cv2, torch, mujoco, rtde_control, pyrealsense2, ruckig, transitions, mediapipe, rerun"
 	@n=$$($(PY) -m pip list 2>/dev/null | grep -ci '^opencv'); test "$$n" = "1" || { echo "expected exactly one OpenCV build, found $$n"; exit 1; }
 	touch $@
 

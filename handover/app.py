@@ -437,3 +437,4 @@ def attach_live_view(runtime: Runtime, *, save: str | None = None) -> None:
         view.log_pose("world/tcp", runtime.cell.arm.state().T_base_tcp)
 
     runtime.frame_hooks.append(hook)
+    runtime.close_hooks.append(view.close)

@@ -1,8 +1,15 @@
 """The live view (``--viz``): images, masks, clouds, grasps and the arm streamed to rerun.
 
-rerun-sdk is an optional extra (``pip install -e ".[viz]"`` or ``pip install rerun-sdk``), imported
-only here. ``LiveView(spawn=True)`` opens the viewer; ``LiveView(save="run.rrd")`` writes a file to
-open later with ``rerun run.rrd``.
+rerun-sdk is an optional extra (``pip install -e ".[viz]"``, which ``make test`` installs), imported
+only here. It is pinned to the minor version the tests run against (``SUPPORTED``): rerun
+changes its logging API between minor versions (``set_time_seconds`` went in 0.23-0.24,
+``Transform3D(axis_length=)`` moved to ``TransformAxes3D``) and a viewer reads only files of its
+own version. ``LiveView(spawn=True)`` opens the viewer; ``LiveView(save="run.rrd")`` writes a file
+to open later with ``rerun run.rrd``.
+
+Entities: ``world/<camera>`` (pose), ``world/<camera>/image`` (pinhole, image, ``masks``,
+``landmarks``), ``world/object_centroid``, ``world/wrist``, ``world/hand``, ``world/object``,
+``world/grasp``, ``world/tcp``; every frame on the ``capture`` timeline (seconds).
 """
 
 from __future__ import annotations
@@ -17,12 +24,20 @@ from handover.errors import NotAvailableError
 from handover.types import Mat4, Observation, StereoFrame
 
 
+# The rerun-sdk versions this module is tested with (pyproject's viz extra says the same).
+SUPPORTED = ((0, 46), (0, 47))
+INSTALL = 'pip install -e ".[viz]" (rerun-sdk 0.46)'
+
+
 def import_rerun() -> Any:
+    """The rerun module, or ``NotAvailableError`` naming the install line (missing or another version)."""
     try:
         import rerun as rr
     except ImportError:
-        raise NotAvailableError("--viz needs the rerun viewer, which is not installed: pip install -e \".[viz]\" "
-                                "(or pip install rerun-sdk)") from None
+        raise NotAvailableError(f"--viz needs the rerun viewer, which is not installed: {INSTALL}") from None
+    version = tuple(int(x) for x in str(getattr(rr, "__version__", "0.0")).split(".")[:2] if x.isdigit())
+    if not SUPPORTED[0] <= version < SUPPORTED[1]:
+        raise NotAvailableError(f"--viz needs rerun-sdk 0.46, found {getattr(rr, '__version__', '?')}: {INSTALL}")
     return rr
 
 
@@ -36,7 +51,7 @@ class LiveView:
 
     def log_frame(self, frame: StereoFrame, obs: Observation | None = None) -> None:
         rr = self.rr
-        rr.set_time_seconds("capture", frame.t_s)
+        rr.set_time("capture", duration=frame.t_s)
         for i, (f, calib) in enumerate(zip(frame.frames, frame.calibrations)):
             base = f"world/{calib.name}"
             T = calib.T_base_cam
@@ -58,8 +73,12 @@ class LiveView:
         if obs is not None and obs.T_base_wrist is not None:
             self.log_pose("world/wrist", obs.T_base_wrist)
 
+    def close(self) -> None:
+        """Flush and close the stream: an .rrd gets its footer (a file without one reads as truncated)."""
+        self.rr.disconnect()
+
     def log_points(self, path: str, points_base: NDArray[np.floating], colour: tuple[int, int, int] = (200, 200, 200)) -> None:
         self.rr.log(path, self.rr.Points3D(np.asarray(points_base).reshape(-1, 3), colors=[colour], radii=0.003))
 
     def log_pose(self, path: str, T: Mat4) -> None:
-        self.rr.log(path, self.rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3], axis_length=0.05))
+        self.rr.log(path, self.rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), self.rr.TransformAxes3D(0.05))

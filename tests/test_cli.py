@@ -41,8 +41,6 @@ def test_bad_set_is_exit_2() -> None:
     (["bench", "--locations", "4"], "--locations '4'"),
     (["bench", "--trials-per-config", "0"], "must be at least 1"),
     (["run", "--dry-run"], "--dry-run and --recording PATH go together"),
-    (["run", "--viz", "--set", "cameras.type=scripted", "--set", "perception.type=scripted", "--out",
-      "/tmp/handover-test-viz"], "--viz needs the rerun viewer"),
     (["record", "--out", "/nonexistent/rec", "--seconds", "-1"], "--seconds -1.0: must be positive"),
 ])
 def test_bad_arguments_are_exit_2(args: list[str], match: str) -> None:

@@ -175,18 +175,5 @@ def test_optional_backends_say_what_to_configure(tmp_path):
         make_hand_detector(HandConfig(type="frankmocap"))
 
 
-def test_viz_without_rerun_says_how_to_install():
-    pytest.importorskip("numpy")
-    try:
-        import rerun  # noqa: F401
-        pytest.skip("rerun is installed")
-    except ImportError:
-        pass
-    from perception.viz import LiveView
-
-    with pytest.raises(NotAvailableError, match="pip install"):
-        LiveView()
-
-
 def test_box_from_landmarks_is_clipped():
     assert box_from_landmarks(np.array([[-5.0, 2.0], [50.0, 700.0]]), 100, 100) == (0.0, 0.0, 99.0, 99.0)
