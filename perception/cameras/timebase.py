@@ -30,15 +30,16 @@ class TimestampMapper:
     """Maps one live camera's frame stamps (ms, any librealsense domain) onto ``clock`` seconds.
 
     A ``hardware_clock`` stamp h is mapped to ``h + offset(h)``, the offset being the lower envelope
-    of the arrival-minus-stamp offsets in the window: a line through the smallest offset of each
-    half of the window (its slope is the camera clock's drift against ours, some 10-200 ppm),
+    of the arrival-minus-stamp offsets in the window: a line fitted through the smallest offset of
+    each sixth of the window (its slope is the camera clock's drift against ours, some 10-200 ppm),
     lowered until no sample lies under it. Arrival latency only ever adds, so the envelope tracks
     capture time plus the smallest latency seen (the same for every camera of one model), not the
     jitter. A stamp that goes backwards or would map later than its own arrival is a clock jump
     (a device reset): the window starts afresh. Mapped times never go backwards.
     """
 
-    MIN_HALF = 10  # samples per half-window before the drift is estimated
+    SEGMENTS = 6  # the window's lower envelope is sampled in this many pieces for the drift
+    MIN_SEGMENT = 8  # samples per piece before the drift is estimated
     MAX_DRIFT = 1e-3  # a slope beyond 1000 ppm is noise, not drift
 
     def __init__(self, clock: Callable[[], float] = time.monotonic, window: int = 300,
@@ -60,11 +61,12 @@ class TimestampMapper:
         h = np.fromiter(self._stamps, np.float64)
         o = np.fromiter(self._offsets, np.float64)
         slope = 0.0
-        half = h.size // 2
-        if half >= self.MIN_HALF:
-            i, j = int(np.argmin(o[:half])), half + int(np.argmin(o[half:]))
-            if h[j] > h[i]:
-                slope = float(np.clip((o[j] - o[i]) / (h[j] - h[i]), -self.MAX_DRIFT, self.MAX_DRIFT))
+        seg = h.size // self.SEGMENTS
+        if seg >= self.MIN_SEGMENT:  # a line fitted through the minimum of each segment of the window
+            idx = [k * seg + int(np.argmin(o[k * seg:(k + 1) * seg])) for k in range(self.SEGMENTS)]
+            hs, os_ = h[idx], o[idx]
+            if np.ptp(hs) > 0:
+                slope = float(np.clip(np.polyfit(hs - hs.mean(), os_, 1)[0], -self.MAX_DRIFT, self.MAX_DRIFT))
         return float(np.min(o + slope * (h_s - h)))
 
     def map(self, stamp_ms: float, domain: str) -> float:
