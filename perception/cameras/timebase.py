@@ -40,6 +40,7 @@ class TimestampMapper:
 
     SEGMENTS = 6  # the window's lower envelope is sampled in this many pieces for the drift
     MIN_SEGMENT = 8  # samples per piece before the drift is estimated
+    SLOPE_EVERY = 10
     MAX_DRIFT = 1e-3  # a slope beyond 1000 ppm is noise, not drift
 
     def __init__(self, clock: Callable[[], float] = time.monotonic, window: int = 300,
@@ -50,24 +51,35 @@ class TimestampMapper:
         self._stamps: deque[float] = deque(maxlen=window)  # camera clock, s
         self._offsets: deque[float] = deque(maxlen=window)  # arrival - stamp, s
         self._last_mapped = -math.inf
+        self._slope = 0.0
+        self._since_slope = 0
         self.jumps = 0
 
     def reset(self) -> None:
         """Forget the hardware-clock offset (the device restarted its counter, e.g. after a reconnect)."""
         self._stamps.clear()
         self._offsets.clear()
+        self._slope = 0.0
+        self._since_slope = 0
 
-    def _offset_at(self, h_s: float) -> float:
-        h = np.fromiter(self._stamps, np.float64)
-        o = np.fromiter(self._offsets, np.float64)
-        slope = 0.0
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.fromiter(self._stamps, np.float64), np.fromiter(self._offsets, np.float64)
+
+    def _fit_slope(self, h: np.ndarray, o: np.ndarray) -> None:
+        """The drift: a line through the minimum of each segment of the window (refreshed every
+        ``SLOPE_EVERY`` frames; drift changes over minutes, not frames)."""
         seg = h.size // self.SEGMENTS
-        if seg >= self.MIN_SEGMENT:  # a line fitted through the minimum of each segment of the window
-            idx = [k * seg + int(np.argmin(o[k * seg:(k + 1) * seg])) for k in range(self.SEGMENTS)]
-            hs, os_ = h[idx], o[idx]
-            if np.ptp(hs) > 0:
-                slope = float(np.clip(np.polyfit(hs - hs.mean(), os_, 1)[0], -self.MAX_DRIFT, self.MAX_DRIFT))
-        return float(np.min(o + slope * (h_s - h)))
+        if seg < self.MIN_SEGMENT:
+            self._slope = 0.0
+            return
+        idx = [k * seg + int(np.argmin(o[k * seg:(k + 1) * seg])) for k in range(self.SEGMENTS)]
+        hs = h[idx] - h[idx].mean()
+        den = float(np.dot(hs, hs))
+        if den > 0:
+            self._slope = float(np.clip(np.dot(hs, o[idx]) / den, -self.MAX_DRIFT, self.MAX_DRIFT))
+
+    def _offset_at(self, h_s: float, h: np.ndarray, o: np.ndarray) -> float:
+        return float(np.min(o + self._slope * (h_s - h)))
 
     def map(self, stamp_ms: float, domain: str) -> float:
         now = self._clock()
@@ -75,13 +87,20 @@ class TimestampMapper:
         if domain in ("global_time", "system_time"):
             mapped = stamp_s - (self._wall() - now)
         else:
-            if self._stamps and (stamp_s <= self._stamps[-1] or stamp_s + self._offset_at(stamp_s) > now + self._jump_s):
-                log.warning("camera clock jumped (%.3f s after %.3f s); re-estimating its offset", stamp_s, self._stamps[-1])
-                self.reset()
-                self.jumps += 1
+            if self._stamps:
+                h, o = self._arrays()
+                if stamp_s <= h[-1] or stamp_s + self._offset_at(stamp_s, h, o) > now + self._jump_s:
+                    log.warning("camera clock jumped (%.3f s after %.3f s); re-estimating its offset", stamp_s, h[-1])
+                    self.reset()
+                    self.jumps += 1
             self._stamps.append(stamp_s)
             self._offsets.append(now - stamp_s)
-            mapped = stamp_s + self._offset_at(stamp_s)
+            h, o = self._arrays()
+            self._since_slope += 1
+            if self._since_slope >= self.SLOPE_EVERY:
+                self._fit_slope(h, o)
+                self._since_slope = 0
+            mapped = stamp_s + self._offset_at(stamp_s, h, o)
         # A newly found smaller latency lowers the offset; never let that reorder frames.
         mapped = max(mapped, self._last_mapped + 1e-6)
         self._last_mapped = mapped
