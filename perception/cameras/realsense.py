@@ -14,12 +14,9 @@ pyrealsense2 is imported only when one of these classes is opened.
 from __future__ import annotations
 
 import logging
-import queue
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -28,8 +25,8 @@ from numpy.typing import NDArray
 from control.errors import HardwareError
 from handover.errors import InputError, NotAvailableError
 from handover.types import CameraCalibration, CameraFrame
-from perception.cameras.base import Camera, EndOfStream
-from perception.cameras.timebase import PlaybackTimebase, TimestampMapper
+from perception.cameras.base import Camera
+from perception.cameras.timebase import TimestampMapper
 
 log = logging.getLogger(__name__)
 
