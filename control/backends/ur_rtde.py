@@ -42,7 +42,8 @@ CB3_RATE_HZ = 125.0
 E_SERIES_RATE_HZ = 500.0
 # The version probe may use at most this share of the connection budget.
 VERSION_PROBE_SHARE = 0.4
-# servoL's speed and acceleration arguments are unused by the robot-side script; sent as given.
+# servoL's speed and acceleration arguments are unused by the robot-side script ("NOT used in
+# current version", ur-rtde's docstring) but still range-checked by ur-rtde ([0, 3.14], [0, 40]).
 SERVO_UNUSED_SPEED = 0.5
 SERVO_UNUSED_ACCEL = 0.5
 

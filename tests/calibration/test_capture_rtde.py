@@ -106,25 +106,15 @@ def test_auto_capture_through_timed_moves(e2h: Dataset, lab_config: Path, tmp_pa
 
 def test_protective_stop_mid_move_stops_the_capture(e2h: Dataset, lab_config: Path, tmp_path: Path,  # noqa: F811
                                                     capsys: pytest.CaptureFixture[str]) -> None:
-    robot, cam = rig(e2h)
-    # The controller stops the arm 2 cm into the fourth move: moveL returns False, safety mode 3.
     moves_before = 3
-    orig = FakeControl.moveL
-
-    def count_then_stop(self: FakeControl, *a: object, **k: object) -> bool:
-        if len(robot.moves) == moves_before:
-            robot.stop_after_m = 0.02
-        return orig(self, *a, **k)  # type: ignore[arg-type]
-
-    FakeControl.moveL = count_then_stop  # type: ignore[method-assign]
-    try:
-        rc = capture(robot, cam, lab_config, tmp_path / "out", board_yaml(tmp_path))
-    finally:
-        FakeControl.moveL = orig  # type: ignore[method-assign]
+    robot, cam = rig(e2h, stop_in_move=moves_before)  # moveL returns False 2 cm into the fourth move, safety mode 3
+    rc = capture(robot, cam, lab_config, tmp_path / "out", board_yaml(tmp_path))
     _out, err = capsys.readouterr()
     assert rc == 3 and one_sentence(err)
     assert "not in normal safety mode (RTDE safety mode 3)" in err and "pendant" in err
-    assert len(robot.moves) == moves_before + 1  # no further move was sent after the stop
+    assert len(robot.moves) == moves_before + 1  # no further move was sent after the stop, nor the way back
+    stopped_at, target = np.asarray(robot.pose[:3]), np.asarray(robot.moves[-1][0][:3])
+    assert np.linalg.norm(stopped_at - target) > 0.005  # the arm stands where it was stopped, short of the pose
     saved = list((tmp_path / "out" / "samples").glob("*.json"))
     assert len(saved) == moves_before  # the samples taken before the stop are kept
     assert "stopScript" in robot.calls and "receive.disconnect" in robot.calls

@@ -73,6 +73,7 @@ class FakeRobot:
     time_scale: float = 0.05
     reach_m: float = 0.85
     stop_after_m: float | None = None
+    stop_in_move: int | None = None  # a protective stop 2 cm into this move (0: the first moveL)
     arrive_short_m: float = 0.0  # moveL reports success this far short of the target (a tracking fault)
     # Inverse kinematics (pose, q_near) -> q or None; when set, moveL needs a solution and keeps q with it.
     ik: Callable[[list[float], list[float]], list[float] | None] | None = None
@@ -179,6 +180,8 @@ class FakeControl:
         t0 = time.monotonic()
         duration_s = max(dist / max(speed, 1e-6), 0.01)
         r.moves.append((target, speed, acceleration, duration_s))
+        if r.stop_in_move is not None and len(r.moves) - 1 == r.stop_in_move:
+            r.stop_after_m = min(0.02, 0.5 * dist)
         steps = max(int(duration_s / 0.02), 1)
         for k in range(1, steps + 1):
             s = (length / dist if dist > 0 else 1.0) * k / steps
