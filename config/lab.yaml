@@ -71,8 +71,7 @@ perception:
   triangulation:
     max_reprojection_px: 5.0     # object centroid reprojection error allowed per view (px; the paper: 5)
   hand:
-    type: mediapipe              # mediapipe | frankmocap (needs weights)
-    weights: ''                  # model weights for non-MediaPipe backends (path)
+    type: mediapipe              # mediapipe (models in the wheel)
     model_complexity: 0          # MediaPipe Hands model: 0 lite, 1 full
     min_detection_confidence: 0.5    # MediaPipe palm detection threshold (0-1)
     min_tracking_confidence: 0.5     # MediaPipe landmark tracking threshold (0-1)
@@ -90,8 +89,8 @@ perception:
     palm_margin_ratio: 0.05      # palm polygon margin, in palm widths (x)
     max_landmark_reprojection_px: 12.0   # triangulated landmarks farther than this are dropped (px)
   object:
-    type: grabcut                # grabcut (no weights) | fastsam (weights) | hodetector (weights)
-    weights: ''                  # FastSAM / 100DOH weights file (path)
+    type: grabcut                # grabcut (no weights) | fastsam (weights) | doh100 (weights)
+    weights: ''                  # FastSAM / 100DOH (faster_rcnn_1_8_132028.pth) weights file (path)
     device: cpu                  # cpu | cuda
     search_scale: 2.2            # object search box around the hand, in hand sizes (x)
     grabcut_iterations: 2        # GrabCut iterations (count)
@@ -101,6 +100,14 @@ perception:
     fastsam_imgsz: 640           # FastSAM input size (px)
     fastsam_conf: 0.4            # FastSAM confidence threshold (0-1)
     fastsam_iou: 0.9             # FastSAM NMS IoU (0-1)
+    fastsam_weights: ''          # doh100: FastSAM checkpoint for the mask in the detected box; empty: GrabCut (path)
+    doh100_short_side_px: 600    # doh100 input: short side scaled to this (px)
+    doh100_max_side_px: 1000     # ... long side at most this (px)
+    doh100_hand_thresh: 0.5      # doh100 hand score threshold (0-1)
+    doh100_object_thresh: 0.5    # doh100 object score threshold (0-1)
+    doh100_nms_iou: 0.3          # doh100 NMS IoU per class (0-1)
+    doh100_proposals: 300        # doh100 RPN proposals scored per image (count; fewer: faster on a CPU)
+    doh100_min_hand_iou: 0.2     # the 100DOH hand must overlap MediaPipe's hand box this much (IoU)
   reconstruction:
     type: visual_hull            # visual_hull | depth | stereoho
     cube_m: 0.52                 # grid side centred on the wrist (m; the reference: 0.52)

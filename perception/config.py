@@ -70,9 +70,8 @@ class TriangulationConfig(Section):
 
 
 class HandConfig(Section):
-    # mediapipe: MediaPipe Hands (models in the wheel); frankmocap: a slot for the paper's hand model.
-    type: Literal["mediapipe", "frankmocap"] = "mediapipe"
-    weights: str = ""  # frankmocap checkpoint
+    # mediapipe: MediaPipe Hands (models in the wheel). The paper's FrankMocap is not offered (README).
+    type: Literal["mediapipe"] = "mediapipe"
     model_complexity: int = Field(default=0, ge=0, le=1)  # MediaPipe: 0 lite (fast), 1 full
     min_detection_confidence: float = Field(default=0.5, gt=0, lt=1)
     min_tracking_confidence: float = Field(default=0.5, gt=0, lt=1)
@@ -98,7 +97,8 @@ class HandConfig(Section):
 
 class ObjectConfig(Section):
     # grabcut: no weights (GrabCut seeded from where the hand holds); fastsam: FastSAM through
-    # ultralytics with a weights file; doh100: a slot for the 100DOH hand-object detector.
+    # ultralytics with a weights file; doh100: the 100DOH hand-object detector (its checkpoint
+    # faster_rcnn_1_8_132028.pth) gives the held object's box, segmented inside.
     type: Literal["grabcut", "fastsam", "doh100"] = "grabcut"
     weights: str = ""  # fastsam / doh100 checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
@@ -112,6 +112,18 @@ class ObjectConfig(Section):
     fastsam_imgsz: int = Field(default=640, ge=128, le=2048)
     fastsam_conf: float = Field(default=0.4, gt=0, lt=1)
     fastsam_iou: float = Field(default=0.9, gt=0, lt=1)
+    # doh100: a FastSAM checkpoint to segment inside the detected box (the paper's pipeline);
+    # empty: GrabCut initialised from the box.
+    fastsam_weights: str = ""
+    # doh100: the image is scaled so its short side is this (long side at most max), as trained.
+    doh100_short_side_px: int = Field(default=600, ge=64, le=2160)
+    doh100_max_side_px: int = Field(default=1000, ge=64, le=4096)
+    doh100_hand_thresh: float = Field(default=0.5, gt=0, lt=1)  # the authors' demo thresholds
+    doh100_object_thresh: float = Field(default=0.5, gt=0, lt=1)
+    doh100_nms_iou: float = Field(default=0.3, gt=0, lt=1)
+    doh100_proposals: int = Field(default=300, ge=1, le=2000)  # RPN proposals scored per image (the reference: 300)
+    # The 100DOH hand must overlap the MediaPipe hand's box at least this much (IoU) to be it.
+    doh100_min_hand_iou: float = Field(default=0.2, ge=0, le=1)
 
 
 class StereoHOConfig(Section):

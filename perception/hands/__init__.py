@@ -1,4 +1,4 @@
-"""Hands per view: detection (MediaPipe, a FrankMocap slot), the silhouette mask and the wrist pose."""
+"""Hands per view: detection (MediaPipe), the silhouette mask and the wrist pose."""
 
 from __future__ import annotations
 
@@ -9,13 +9,9 @@ from perception.hands.base import HandDetection, HandDetector
 
 def make_hand_detector(cfg: HandConfig, roi: Box | None = None) -> HandDetector:
     """One view's hand detector (each view has its own: detectors keep tracking state)."""
-    if cfg.type == "mediapipe":
-        from perception.hands.mediapipe_hands import MediaPipeHands
+    from perception.hands.mediapipe_hands import MediaPipeHands
 
-        return MediaPipeHands(cfg, roi=roi)
-    from perception.hands.frankmocap import FrankMocapHands
-
-    return FrankMocapHands(cfg)
+    return MediaPipeHands(cfg, roi=roi)
 
 
 __all__ = ["HandDetection", "HandDetector", "make_hand_detector"]

@@ -1,4 +1,4 @@
-"""The object held by the hand: box and mask per view (GrabCut, FastSAM, a 100DOH slot)."""
+"""The object held by the hand: box and mask per view (GrabCut, FastSAM, 100DOH + a mask in its box)."""
 
 from __future__ import annotations
 
@@ -16,9 +16,9 @@ def make_object_segmenter(cfg: ObjectConfig) -> ObjectSegmenter:
         from perception.objects.fastsam import FastSAMObjects
 
         return FastSAMObjects(cfg)
-    from perception.objects.doh100 import Doh100Detector
+    from perception.objects.doh100 import Doh100Objects
 
-    return Doh100Detector(cfg)
+    return Doh100Objects(cfg)
 
 
 __all__ = ["ObjectDetection", "ObjectSegmenter", "make_object_segmenter"]

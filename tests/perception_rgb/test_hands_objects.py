@@ -158,21 +158,22 @@ def test_observer_rejects_an_image_of_the_wrong_size(stereo):
 
 
 def test_optional_backends_say_what_to_configure(tmp_path):
-    from perception.hands import make_hand_detector
     from perception.objects import make_object_segmenter
 
     with pytest.raises(NotAvailableError, match="perception.object.weights"):
         make_object_segmenter(ObjectConfig(type="fastsam"))
     w = tmp_path / "FastSAM-s.pt"
     w.write_bytes(b"x")
-    with pytest.raises(NotAvailableError, match="pip install ultralytics"):
+    # Without ultralytics: which package; with it: the file is not a checkpoint.
+    with pytest.raises(InputError, match="needs the ultralytics package|is not a FastSAM checkpoint"):
         make_object_segmenter(ObjectConfig(type="fastsam", weights=str(w)))
     with pytest.raises(InputError, match="does not exist"):
         make_object_segmenter(ObjectConfig(type="fastsam", weights=str(tmp_path / "none.pt")))
-    with pytest.raises(NotAvailableError, match="configure perception.object.weights"):
+    with pytest.raises(NotAvailableError, match="needs perception.object.weights"):
         make_object_segmenter(ObjectConfig(type="doh100"))
-    with pytest.raises(NotAvailableError, match="configure perception.hand.weights"):
-        make_hand_detector(HandConfig(type="frankmocap"))
+    # FrankMocap is not offered (no placeholder): the config says which values are.
+    with pytest.raises(ValueError, match="mediapipe"):
+        HandConfig(type="frankmocap")
 
 
 def test_viz_without_rerun_says_how_to_install():
