@@ -1,4 +1,4 @@
-"""``handover doctor``: check every configured device and file; reads, never moves."""
+"""``handover doctor``: check every configured device, file and perception backend; reads, never moves."""
 
 from __future__ import annotations
 
@@ -61,13 +61,11 @@ def _camera_checks(cfg: HandoverConfig) -> list[Check]:
     return rows
 
 
-def _weights_checks(cfg: HandoverConfig) -> list[Check]:
-    rec = cfg.perception.reconstruction
-    if rec.type != "stereoho":
-        return []
-    ok = bool(rec.weights) and Path(rec.weights).is_file()
-    return [Check("stereoho weights", ok, rec.weights if ok else
-                  f"perception.reconstruction.weights {rec.weights!r} is not a file")]
+def _perception_checks(cfg: HandoverConfig) -> list[Check]:
+    """Each configured perception backend: package importable, weights present and loadable."""
+    from perception.checks import backend_checks
+
+    return [Check(r.name, r.ok, r.detail) for r in backend_checks(cfg.perception)]
 
 
 def run_doctor(cfg: HandoverConfig) -> list[Check]:
@@ -76,5 +74,5 @@ def run_doctor(cfg: HandoverConfig) -> list[Check]:
 
     rows = [Check(r.name, r.ok, r.detail) for r in check_devices(cfg.robot, cfg.gripper, timeout_s=5.0)]
     rows += _camera_checks(cfg)
-    rows += _weights_checks(cfg)
+    rows += _perception_checks(cfg)
     return rows
