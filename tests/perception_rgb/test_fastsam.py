@@ -28,14 +28,16 @@ def _ultralytics_or_skip(config_dir: Path):
     return ultralytics
 
 
-def save_random_model(ultralytics, path: Path, task: str = "segment", seed: int = 0) -> None:
+def save_random_model(ultralytics, path: Path, task: str = "segment", seed: int = 0, scale: str = "n") -> None:
+    """A randomly initialised YOLOv8 (FastSAM-s is the "s" scale of -seg, FastSAM-x the "x") saved by
+    ultralytics' own ``Model.save``."""
     import torch
     import yaml
 
     name = {"segment": "yolov8-seg.yaml", "detect": "yolov8.yaml"}[task]
     cfg = yaml.safe_load((Path(ultralytics.__file__).parent / "cfg" / "models" / "v8" / name).read_text())
     cfg["nc"] = 1  # FastSAM has one class: "object"
-    spec = path.parent / name.replace("yolov8", "yolov8n")  # the "n" picks the smallest scale
+    spec = path.parent / name.replace("yolov8", f"yolov8{scale}")  # ultralytics reads the scale from the name
     spec.write_text(yaml.safe_dump(cfg))
     torch.manual_seed(seed)
     ultralytics.YOLO(str(spec), task=task).save(str(path))
