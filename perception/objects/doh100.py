@@ -184,7 +184,7 @@ def link_objects(hand_boxes: NDArray[np.float64], contact: NDArray[np.float64], 
     whose box centre lies nearest its centre + 1000 x magnitude x unit offset (the authors' rule)."""
     if len(object_boxes) == 0:
         return [-1] * len(hand_boxes)
-    centres = np.column_stack([(object_boxes[:, 0] + object_boxes[:, 2]) / 2, (object_boxes[:, 1] + object_boxes[:, 3]) / 2])
+    centres = 0.5 * (object_boxes[:, :2] + object_boxes[:, 2:])
     out = []
     for box, state, (mag, ux, uy) in zip(hand_boxes, contact, offset):
         if state <= 0:
@@ -219,7 +219,9 @@ def grabcut_in_box(image_rgb: NDArray[np.uint8], box: Box, hand_mask: Mask, iter
     sw, sh = max(8, int(round((x1 - x0) * s))), max(8, int(round((y1 - y0) * s)))
     crop = cv2.resize(image_rgb[y0:y1, x0:x1], (sw, sh), interpolation=cv2.INTER_AREA)
     gc = np.full((sh, sw), cv2.GC_BGD, np.uint8)
-    gc[int((by0 - y0) * s):int(np.ceil((by1 - y0) * s)), int((bx0 - x0) * s):int(np.ceil((bx1 - x0) * s))] = cv2.GC_PR_FGD
+    r0, r1 = int((by0 - y0) * s), int(np.ceil((by1 - y0) * s))
+    c0, c1 = int((bx0 - x0) * s), int(np.ceil((bx1 - x0) * s))
+    gc[r0:r1, c0:c1] = cv2.GC_PR_FGD
     hand_small = cv2.resize(hand_mask[y0:y1, x0:x1].astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST)
     gc[hand_small > 0] = cv2.GC_BGD
     if not np.any(gc == cv2.GC_PR_FGD):

@@ -93,7 +93,8 @@ class FastSAMObjects(ObjectSegmenter):
         if masks.shape[1:] != (h, w):
             import cv2
 
-            masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0 for m in masks])
+            masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+                              for m in masks])
         region = np.zeros((h, w), bool)
         region[y0:y1, x0:x1] = True
         scores = [np.count_nonzero(m & region & ~hand_mask) - np.count_nonzero(m & ~region) for m in masks]

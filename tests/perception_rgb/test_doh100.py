@@ -116,7 +116,7 @@ def test_the_released_layout_loads_and_detects_hands_linked_to_objects(checkpoin
             assert _iou(d.hand_box, e.hand_box) <= 0.3 + 1e-6  # per-class NMS at doh100_nms_iou
     # The link is the authors' rule: the object centre nearest the hand centre + the offset.
     d = found[0]
-    target = np.array([(d.hand_box[0] + d.hand_box[2]) / 2 + d.offset_px[0], (d.hand_box[1] + d.hand_box[3]) / 2 + d.offset_px[1]])
+    target = 0.5 * (np.array(d.hand_box[:2]) + np.array(d.hand_box[2:])) + np.array(d.offset_px)
     objects = {e.object_box for e in found}
     nearest = min(objects, key=lambda b: np.hypot((b[0] + b[2]) / 2 - target[0], (b[1] + b[3]) / 2 - target[1]))
     assert d.object_box == nearest
