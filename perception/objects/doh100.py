@@ -263,6 +263,7 @@ class Doh100Objects(ObjectSegmenter):
         self.last = self.detector.detect(image)
         chosen = self.pick(self.last, hand)
         if chosen is None or chosen.object_box is None:
+            log.debug("doh100: %d hands, none with a linked object over the MediaPipe hand", len(self.last))
             return None
         if self.masker is not None:
             return self.masker.segment_in_box(image, chosen.object_box, hand, hand_mask)

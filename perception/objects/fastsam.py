@@ -88,6 +88,7 @@ class FastSAMObjects(ObjectSegmenter):
                              bboxes=[[x0, y0, x1, y1]], points=points, labels=[0, 0], verbose=False)
         self.last_candidates = 0 if not results or results[0].masks is None else len(results[0].masks)
         if self.last_candidates == 0:
+            log.debug("fastsam: no mask for the prompt box %s", (x0, y0, x1, y1))
             return None
         masks = results[0].masks.data.cpu().numpy() > 0.5
         if masks.shape[1:] != (h, w):
