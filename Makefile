@@ -3,15 +3,10 @@
 PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-# torch with the torchvision built for it (the 100DOH detector's RoI ops and NMS, and ultralytics,
-# need torchvision's compiled ops; PyPI's torchvision wheels are CUDA builds and do not load beside a
-# CPU-only torch). torch 2.14.1 + torchvision 0.29.1 run on CPU-only machines too. A robot PC that
-# already has its own matching pair can pass TORCH_SPEC="torch torchvision" to keep it.
-TORCH_SPEC ?= torch==2.14.1 torchvision==0.29.1
+# torch 2.13.0: a CPU build lies on this machine kind's disk; on a robot PC pip takes the CUDA build.
+# A robot PC that already has its own torch can pass TORCH_SPEC="torch" to keep it.
+TORCH_SPEC ?= torch==2.13.0
 MEDIAPIPE_SPEC ?= mediapipe==0.10.14
-# ultralytics (FastSAM) declares opencv-python, a second OpenCV beside the headless one: installed
-# alone like mediapipe; the runtime dependencies it imports come from pyproject.
-ULTRALYTICS_SPEC ?= ultralytics==8.4.190
 # libusb: pyrealsense2 needs it at import; libosmesa6/libegl1: offscreen MuJoCo rendering.
 DEB_PACKAGES := libusb-1.0-0 libosmesa6 libegl1 libgl1
 
@@ -37,12 +32,12 @@ system:
 $(VENV)/.installed: pyproject.toml Makefile | system
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -c "import torch, torchvision.ops" 2>/dev/null || $(PY) -m pip install -q $(TORCH_SPEC)
+	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q "$(TORCH_SPEC)"
 	$(PY) -m pip install -q -e ".[dev]"
 	# mediapipe declares jax and opencv-contrib-python, which Hands does not need and which would put
 	# a second OpenCV build beside the headless one: install it alone, its real deps come from pyproject.
-	$(PY) -m pip install -q --no-deps "$(MEDIAPIPE_SPEC)" "$(ULTRALYTICS_SPEC)"
-	$(PY) -c "import cv2, torch, torchvision.ops, mujoco, rtde_control, pyrealsense2, ruckig, transitions, mediapipe, ultralytics"
+	$(PY) -m pip install -q --no-deps "$(MEDIAPIPE_SPEC)"
+	$(PY) -c "import cv2, torch, mujoco, rtde_control, pyrealsense2, ruckig, transitions, mediapipe"
 	@n=$$($(PY) -m pip list 2>/dev/null | grep -ci '^opencv'); test "$$n" = "1" || { echo "expected exactly one OpenCV build, found $$n"; exit 1; }
 	touch $@
 
