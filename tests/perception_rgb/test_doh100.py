@@ -26,7 +26,7 @@ def _torchvision_or_skip() -> None:
         import torchvision.ops  # noqa: F401
     except Exception as exc:  # ImportError, or "operator torchvision::nms does not exist" (a torch mismatch)
         pytest.skip(f"torchvision's detection ops cannot be imported beside this torch ({exc}); "
-                    f"the Makefile's torch/torchvision pair has them")
+                    f"install the detectors as the README's 'Object backends' says")
 
 
 HEADS = {  # the reference's head layers and their weight shapes (biases: the first dimension)

@@ -24,7 +24,7 @@ def _ultralytics_or_skip(config_dir: Path):
     try:
         import ultralytics
     except Exception as exc:  # not installed, or torchvision not matching torch
-        pytest.skip(f"ultralytics cannot be imported ({exc}); the Makefile installs it with a matching torchvision")
+        pytest.skip(f"ultralytics cannot be imported ({exc}); install the detectors as the README's 'Object backends' says")
     return ultralytics
 
 
