@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parents[1]
-if str(_ROOT) not in sys.path:  # run as a script from anywhere: the synthetic scenes live in tests/
-    sys.path.insert(0, str(_ROOT))
+# Run as a script: the project root first, and not this folder (its perception.py would shadow the package).
+sys.path[:] = [str(_ROOT)] + [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 logger = logging.getLogger("benchmarks.perception")
 

@@ -1,4 +1,4 @@
-"""The command line: ``handover run|sim|bench|record|doctor|fsm`` (also ``python -m handover``).
+"""The command line: ``handover run|sim|bench|record|eval-perception|doctor|fsm`` (also ``python -m handover``).
 
 Thin on purpose: parse arguments, load the config, make one call into the library, and turn the
 expected failures into one sentence and an exit code (0 done, 1 task failed, 2 bad input,
@@ -73,6 +73,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--seconds", type=float, metavar="S")
     p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("eval-perception", help="the RGB perception chain on a recording: per-frame figures, CSV, plots")
+    _config_args(p)
+    p.add_argument("--recording", metavar="DIR", required=True, help="recording folder (recording.yaml)")
+    p.add_argument("--reference", metavar="FILE", help='JSON list of {"frame", "centroid_base"} (m, base frame)')
+    p.add_argument("--masks", metavar="DIR", help="ground-truth object masks: DIR/<camera>/<frame>.png")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: <recording>/perception_eval)")
+    p.set_defaults(func=cmd_eval_perception)
 
     p = sub.add_parser("doctor", help="check every configured device without moving anything")
     _config_args(p)
@@ -219,6 +227,15 @@ def cmd_record(args: argparse.Namespace) -> ExitCode:
     summary = record(cfg, Path(args.out), seconds=args.seconds)
     print(f"recorded {summary.frames} stereo frames in {summary.seconds:.1f} s to {summary.out_dir} "
           f"({summary.unmatched} unmatched frames; stopped by {summary.stopped_by})")
+    return ExitCode.OK
+
+
+def cmd_eval_perception(args: argparse.Namespace) -> ExitCode:
+    from perception.evaluation import evaluate, format_summary
+
+    res = evaluate(_load(args), args.recording, args.reference, args.masks, args.out)
+    print(format_summary(res.summary))
+    print(f"per-frame figures, summary and plots: {res.out_dir}")
     return ExitCode.OK
 
 

@@ -96,6 +96,9 @@ class ViewObservation:
     T_base_wrist: Mat4 | None = None
     landmarks_px: NDArray[np.float64] | None = None  # (21, 2) image landmarks
     handedness: str | None = None
+    # This view's own (PnP) wrist distance from the triangulated one (m); None without both. A view
+    # beyond perception.hand.max_wrist_disagreement_m has T_base_wrist None (reported, not used).
+    wrist_disagreement_m: float | None = None
 
     @property
     def has_pair(self) -> bool:
@@ -113,6 +116,9 @@ class Observation:
     reprojection_px: tuple[float, ...] = ()
     valid: bool = False  # a hand-object pair in every view and the triangulation check passed
     T_base_wrist: Mat4 | None = None  # the fused wrist pose, when any view has one
+    # Where T_base_wrist came from: "triangulated" (landmarks of two or more views), "pnp" (one
+    # view's PnP: metres off in depth for a small hand, flagged), "" (none).
+    wrist_source: str = ""
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,9 @@ class ChainPerceiver(Perceiver):
         target follows the hand even while an approaching gripper hides part of the object. Such a
         target carries ``valid=False`` and its reason, which the state machine's 10 s rule counts."""
         self.stats.frames += 1
+        set_robot_pose = getattr(self.observer, "set_robot_pose", None)
+        if set_robot_pose is not None:  # the robot cue: its gripper is never the held object
+            set_robot_pose(T_base_tcp)
         obs = self.observer.observe(frame)
         self.last_observation = obs
         why = ""

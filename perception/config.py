@@ -20,6 +20,9 @@ class CameraConfig(Section):
     calibration: str = ""
     # Hand search region [x0, y0, x1, y1] in pixels (where people hand over); empty: the whole frame.
     roi: list[float] = Field(default_factory=list)
+    # Background plate: an image of the empty cell from this camera (`handover record --background`);
+    # empty: <recording>/background/<name>.png when a recording has one, else no plate.
+    background: str = ""
 
     @model_validator(mode="after")
     def _roi(self) -> "CameraConfig":
@@ -94,12 +97,35 @@ class HandConfig(Section):
     palm_margin_ratio: float = Field(default=0.05, ge=0, le=0.5)
     # Landmarks reprojecting worse than this are left out of the two-view wrist refinement.
     max_landmark_reprojection_px: float = Field(default=12.0, gt=0, le=200)
+    # A view whose own (PnP) wrist lies farther than this from the triangulated one is reported in
+    # observations.jsonl (wrist_disagreement) and not used.
+    max_wrist_disagreement_m: float = Field(default=0.10, gt=0, le=5.0)
 
 
 class ObjectConfig(Section):
-    # grabcut: no weights (GrabCut seeded from where the hand holds); fastsam: FastSAM through
+    # cues: no weights, candidates all round the hand chosen by the cell's cues (perception/objects/cues.py);
+    # grabcut: no weights, GrabCut seeded beyond the fingertips; fastsam: FastSAM through
     # ultralytics with a weights file; doh100: a slot for the 100DOH hand-object detector.
-    type: Literal["grabcut", "fastsam", "doh100"] = "grabcut"
+    type: Literal["cues", "grabcut", "fastsam", "doh100"] = "cues"
+    # The cues of type cues (each can be switched off; the README's ablation measures them): candidates
+    # in a ring all round the hand (off: a disc beyond the fingertips), the person (selfie
+    # segmentation), the background plate, the robot (its gripper projected from the measured pose,
+    # live cameras only), the stereo choice of the pair, the mask tracked from frame to frame.
+    cue_ring: bool = True
+    cue_grabcut: bool = False  # GrabCut refines the seeds (measured worse on the composite footage: README)
+    cue_skin: bool = True  # the hand as the skin-coloured pixels round the silhouette (its own chroma)
+    cue_person: bool = True
+    cue_background: bool = True
+    cue_robot: bool = True
+    cue_stereo: bool = True
+    cue_tracking: bool = True
+    person_every_frames: int = Field(default=2, ge=1, le=30)  # selfie segmentation per view every n frames
+    person_min_prob: float = Field(default=0.15, ge=0, lt=1)  # below: the room, never the object
+    background_diff: float = Field(default=22.0, gt=0, le=255)  # 8-bit difference from the plate that is a change
+    track_frames: int = Field(default=10, ge=0, le=300)  # a lost object's position is kept this many frames
+    max_candidates: int = Field(default=4, ge=1, le=16)  # per view
+    # A held container's equivalent diameter (m); candidates outside are penalised in the stereo choice.
+    object_size_m: tuple[float, float] = (0.025, 0.22)
     weights: str = ""  # fastsam / doh100 checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
     # The object is searched in the hand's box grown by this factor (it is held, so it is near).

@@ -3,8 +3,14 @@
 Each line of ``observations.jsonl``::
 
     {"frame": 12, "t_s": 0.4, "views": [{"name": "left", "hand": "right", "hand_box": [x0, y0, x1, y1],
-      "object_box": [...], "wrist_base": [x, y, z]}, ...],
-     "object_centroid_base": [x, y, z], "reprojection_px": [1.2, 0.8], "valid": true}
+      "object_box": [...], "wrist_base": [x, y, z], "wrist_disagreement_m": 0.03}, ...],
+     "object_centroid_base": [x, y, z], "wrist_base": [x, y, z], "wrist_source": "triangulated",
+     "wrist_disagreeing_views": [], "reprojection_px": [1.2, 0.8], "valid": true}
+
+``wrist_source`` is "triangulated" (two or more views' landmarks) or "pnp" (one view: flagged, its
+depth is unreliable for a small hand); a view's ``wrist_disagreement_m`` is its own PnP wrist's
+distance from the triangulated one, and ``wrist_disagreeing_views`` lists the views beyond
+``perception.hand.max_wrist_disagreement_m``, whose wrist was not used.
 
 Boxes in pixels, positions in metres in the robot base frame, null where not found. ``t_s`` is
 seconds since the first logged frame. Every line is flushed, so a run cut short keeps what it saw.
@@ -37,10 +43,15 @@ def observation_record(obs: Observation, t0_s: float = 0.0) -> dict[str, Any]:
     for v in obs.views:
         views.append({"name": v.camera, "hand": v.handedness if v.hand_box is not None else None,
                       "hand_box": _vec(v.hand_box), "object_box": _vec(v.object_box),
-                      "wrist_base": _vec(v.T_base_wrist[:3, 3]) if v.T_base_wrist is not None else None})
+                      "wrist_base": _vec(v.T_base_wrist[:3, 3]) if v.T_base_wrist is not None else None,
+                      "wrist_disagreement_m": _num(v.wrist_disagreement_m) if v.wrist_disagreement_m is not None
+                      else None})
     return {"frame": int(obs.frame_index), "t_s": _num(obs.t_s - t0_s), "views": views,
             "object_centroid_base": _vec(obs.object_centroid_base),
             "wrist_base": _vec(obs.T_base_wrist[:3, 3]) if obs.T_base_wrist is not None else None,
+            "wrist_source": obs.wrist_source or None,
+            "wrist_disagreeing_views": [v.camera for v in obs.views if v.hand_box is not None
+                                        and v.wrist_disagreement_m is not None and v.T_base_wrist is None],
             "reprojection_px": [_num(e) for e in obs.reprojection_px] if obs.reprojection_px else None,
             "valid": bool(obs.valid)}
 

@@ -1,9 +1,15 @@
 """The RGB observer: hand, wrist pose, object and the triangulation check on real camera images.
 
-Per view (one loop over the views): MediaPipe hand -> landmark silhouette (hand mask) -> wrist pose
-by PnP -> the held object's mask (excluding the hand). Across views: the wrist refined by
-triangulating the landmarks when two or more views see the hand, and the paper's check - the
-object-mask centroids triangulated, valid when they reproject within
+Per view: MediaPipe hand -> landmark silhouette (hand mask) -> the view's own wrist pose by PnP.
+Across views: the wrist from the landmarks triangulated when two or more views see the hand
+(``wrist_source`` "triangulated"); a view whose PnP wrist lies farther than
+``perception.hand.max_wrist_disagreement_m`` from it is reported (``wrist_disagreement_m``) and its
+pose dropped; only where one view sees the hand is its PnP used, flagged ``wrist_source`` "pnp"
+(an 80 px hand gives PnP almost no depth). Then the held object: with ``object.type: cues`` each
+view gives candidates all round the hand (``perception.objects.cues``, with the person, plate and
+robot cues of that view) and the stereo cue picks one per view
+(``perception.objects.stereo_select``); other backends give one mask per view. Finally the paper's
+check - the object-mask centroids triangulated, valid when they reproject within
 ``perception.triangulation.max_reprojection_px`` in every view. ``Observation.valid`` = a
 hand-object pair in every view and the check passed.
 """
@@ -14,7 +20,9 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 from handover.errors import InputError
@@ -23,13 +31,14 @@ from perception.config import CameraConfig, PerceptionConfig
 from perception.hands import HandDetection, HandDetector, make_hand_detector
 from perception.hands.mask import hand_silhouette
 from perception.hands.pose import refine_wrist_by_triangulation, wrist_pose_pnp
-from perception.objects import ObjectSegmenter, make_object_segmenter
+from perception.objects import ObjectDetection, ObjectSegmenter, make_object_segmenter
+from perception.objects.cues import Candidate, CueObjects, ViewCues
 from perception.observer import Observer
 from perception.triangulation import triangulate_centroid
 
 log = logging.getLogger(__name__)
 
-STAGES = ("hand", "wrist pose", "object mask", "triangulation")
+STAGES = ("hand", "wrist pose", "person", "robot", "object mask", "stereo choice", "triangulation")
 
 
 @dataclass
@@ -40,24 +49,52 @@ class ViewDetails:
     hand: HandDetection | None = None
     wrist_pnp: Mat4 | None = None
     pnp_rms_px: float | None = None
+    hand_mask: np.ndarray | None = None
+    candidates: tuple[Candidate, ...] = ()
+    chosen: int | None = None
+
+
+def load_plate(path: str | Path, calib: CameraCalibration, key: str) -> np.ndarray:
+    """A background plate (RGB) for one view. Raises ``InputError`` naming ``key`` when it is unusable."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"{key}: {path} is not a readable image (the empty cell's plate from "
+                         f"`handover record --background`)")
+    if img.shape[:2] != (calib.height, calib.width):
+        raise InputError(f"{key}: {path} is {img.shape[1]}x{img.shape[0]} but camera {calib.name} is "
+                         f"{calib.width}x{calib.height}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 class RGBObserver(Observer):
     """Hand and object perception on RGB images, one detector pair per view (created on first use).
 
-    ``cfg``: the perception section; ``views``: the cameras' config (for each view's ``roi``).
+    ``cfg``: the perception section; ``views``: the cameras' config (each view's ``roi`` and
+    ``background``); ``recording``: a recording folder whose ``background/<camera>.png`` is the plate
+    of a view without ``background``; ``robot_in_view``: the images show the robot (live cameras), so
+    its gripper is excluded from the object at the pose given to ``set_robot_pose``.
     ``hand_factory`` / ``object_factory`` replace the configured backends (tests, other models).
     """
 
     def __init__(self, cfg: PerceptionConfig, views: Sequence[CameraConfig] = (), *,
                  hand_factory: Callable[[str], HandDetector] | None = None,
-                 object_factory: Callable[[str], ObjectSegmenter] | None = None) -> None:
+                 object_factory: Callable[[str], ObjectSegmenter] | None = None,
+                 recording: str | Path = "", robot_in_view: bool = False) -> None:
         self.cfg = cfg
         self._rois: dict[str, Box | None] = {v.name: (tuple(v.roi) if v.roi else None) for v in views}  # type: ignore[misc]
+        self._plate_paths: dict[str, tuple[Path, str]] = {}
+        for i, v in enumerate(views):
+            if v.background:
+                self._plate_paths[v.name] = (Path(v.background), f"cameras.views[{i}].background")
+        self._recording = Path(recording) if recording else None
         self._hand_factory = hand_factory or (lambda name: make_hand_detector(cfg.hand, self._rois.get(name)))
         self._object_factory = object_factory or (lambda name: make_object_segmenter(cfg.object))
         self._hands: dict[str, HandDetector] = {}
         self._objects: dict[str, ObjectSegmenter] = {}
+        self._plates: dict[str, np.ndarray | None] = {}
+        self._persons: dict[str, object] = {}
+        self.robot_in_view = robot_in_view
+        self._T_base_tcp: Mat4 | None = None
         self.timings_s: dict[str, float] = {}  # the last frame's time per stage (benchmark, logs)
         self.details: list[ViewDetails] = []  # the last frame's per-view details
         self.hand_points_base: np.ndarray | None = None  # the last fused 3-D landmarks (21, 3)
@@ -65,12 +102,20 @@ class RGBObserver(Observer):
     @classmethod
     def from_config(cls, cfg: object) -> "RGBObserver":
         """From the whole ``HandoverConfig`` (perception and cameras sections)."""
-        return cls(cfg.perception, cfg.cameras.views)  # type: ignore[attr-defined]
+        cams = cfg.cameras  # type: ignore[attr-defined]
+        return cls(cfg.perception, cams.views, recording=cams.recording if cams.type == "recording" else "",  # type: ignore[attr-defined]
+                   robot_in_view=cams.type == "realsense")
 
     def warm_up(self, names: Sequence[str]) -> None:
         """Load every view's models now (raises ``NotAvailableError`` for a missing backend at start)."""
         for n in names:
             self._detectors(n)
+            if self._person_on():
+                self._person(n)
+
+    def set_robot_pose(self, T_base_tcp: Mat4 | None) -> None:
+        """The measured tool pose of this frame (the robot cue; ignored unless ``robot_in_view``)."""
+        self._T_base_tcp = T_base_tcp
 
     def _detectors(self, name: str) -> tuple[HandDetector, ObjectSegmenter]:
         if name not in self._hands:
@@ -78,20 +123,50 @@ class RGBObserver(Observer):
             self._objects[name] = self._object_factory(name)
         return self._hands[name], self._objects[name]
 
+    def _person_on(self) -> bool:
+        return self.cfg.object.type == "cues" and self.cfg.object.cue_person
+
+    def _person(self, name: str):  # noqa: ANN202 - PersonSegmenter, imported lazily (mediapipe)
+        if name not in self._persons:
+            from perception.objects.person import PersonSegmenter
+
+            self._persons[name] = PersonSegmenter(self.cfg.object.person_every_frames, phase=len(self._persons))
+        return self._persons[name]
+
+    def _plate(self, calib: CameraCalibration) -> np.ndarray | None:
+        if calib.name not in self._plates:
+            entry = self._plate_paths.get(calib.name)
+            if entry is None and self._recording is not None:
+                path = self._recording / "background" / f"{calib.name}.png"
+                entry = (path, f"recording {self._recording}: background/{calib.name}.png") if path.is_file() else None
+            self._plates[calib.name] = load_plate(entry[0], calib, entry[1]) if entry else None
+        return self._plates[calib.name]
+
     # ------------------------------------------------------------------ one frame
     def observe(self, frame: StereoFrame) -> Observation:
         t = dict.fromkeys(STAGES, 0.0)
-        views: list[ViewObservation] = []
-        details: list[ViewDetails] = []
-        for cam_frame, calib in zip(frame.frames, frame.calibrations):
-            vo, det = self._observe_view(cam_frame, calib, t)
-            views.append(vo)
-            details.append(det)
+        calibs = frame.calibrations
+        details = [self._hand_view(f, c, t) for f, c in zip(frame.frames, calibs)]
         t0 = time.perf_counter()
-        fused = self._fuse_wrist(frame.calibrations, views, details)
+        fused, source, disagreement = self._fuse_wrist(calibs, details)
         t["wrist pose"] += time.perf_counter() - t0
+        objects = self._objects_all(frame, details, t)
+        views: list[ViewObservation] = []
+        for d, obj, dis in zip(details, objects, disagreement):
+            if d.hand is None or d.hand_mask is None:
+                views.append(ViewObservation(camera=d.camera))
+                continue
+            rejected = dis is not None and dis > self.cfg.hand.max_wrist_disagreement_m
+            hand_mask = d.hand_mask & ~obj.mask if obj is not None else d.hand_mask  # the two never overlap
+            views.append(ViewObservation(camera=d.camera, hand_box=d.hand.box, object_box=obj.box if obj else None,
+                                         hand_mask=hand_mask, object_mask=obj.mask if obj else None,
+                                         T_base_wrist=None if rejected else d.wrist_pnp,
+                                         landmarks_px=d.hand.landmarks_px, handedness=d.hand.handedness,
+                                         wrist_disagreement_m=dis))
+            if rejected:
+                log.info("camera %s: its PnP wrist is %.2f m from the triangulated one (not used)", d.camera, dis)
         t0 = time.perf_counter()
-        tri = triangulate_centroid([(c, v.object_mask) for c, v in zip(frame.calibrations, views)],
+        tri = triangulate_centroid([(c, v.object_mask) for c, v in zip(calibs, views)],
                                    self.cfg.triangulation.max_reprojection_px)
         t["triangulation"] += time.perf_counter() - t0
         valid = bool(views) and all(v.has_pair for v in views) and tri.valid
@@ -100,40 +175,93 @@ class RGBObserver(Observer):
         return Observation(frame_index=frame.index, t_s=frame.t_s, views=tuple(views),
                            object_centroid_base=tri.point_base,
                            reprojection_px=tri.reprojection_px if tri.point_base is not None else (),
-                           valid=valid, T_base_wrist=fused)
+                           valid=valid, T_base_wrist=fused, wrist_source=source)
 
-    def _observe_view(self, frame: CameraFrame, calib: CameraCalibration,
-                      t: dict[str, float]) -> tuple[ViewObservation, ViewDetails]:
+    def _hand_view(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float]) -> ViewDetails:
         image = frame.image
         if image.ndim != 3 or image.shape[:2] != (calib.height, calib.width):
             raise InputError(f"camera {calib.name}: image is {image.shape[1]}x{image.shape[0]} but its calibration "
                              f"is for {calib.width}x{calib.height}")
-        hands, objects = self._detectors(calib.name)
+        hands, _ = self._detectors(calib.name)
         t0 = time.perf_counter()
         hand = hands.detect(image)
         hand_mask = hand_silhouette(hand.landmarks_px, calib.width, calib.height, self.cfg.hand) if hand else None
         t["hand"] += time.perf_counter() - t0
-        det = ViewDetails(calib.name, hand)
-        if hand is None or hand_mask is None:
-            return ViewObservation(camera=calib.name), det
+        det = ViewDetails(calib.name, hand, hand_mask=hand_mask)
+        if hand is None:
+            return det
         t0 = time.perf_counter()
         if hand.world_m is not None:
             pose = wrist_pose_pnp(calib, hand.landmarks_px, hand.world_m, hand.handedness)
             if pose is not None:
                 det.wrist_pnp, _, det.pnp_rms_px = pose
         t["wrist pose"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        obj = objects.segment(image, hand, hand_mask)
-        t["object mask"] += time.perf_counter() - t0
-        return ViewObservation(camera=calib.name, hand_box=hand.box, object_box=obj.box if obj else None,
-                               hand_mask=hand_mask, object_mask=obj.mask if obj else None, T_base_wrist=det.wrist_pnp,
-                               landmarks_px=hand.landmarks_px, handedness=hand.handedness), det
+        return det
 
-    def _fuse_wrist(self, calibs: Sequence[CameraCalibration], views: Sequence[ViewObservation],
-                    details: Sequence[ViewDetails]) -> Mat4 | None:
-        """Triangulated landmarks when two or more views see the hand; else the best single-view PnP."""
+    def _objects_all(self, frame: StereoFrame, details: Sequence[ViewDetails],
+                     t: dict[str, float]) -> list[ObjectDetection | None]:
+        """The object per view: the cue backend's candidates chosen together, or each backend's own mask."""
+        out: list[ObjectDetection | None] = [None] * len(details)
+        cue_views: list[int] = []
+        for i, (f, c, d) in enumerate(zip(frame.frames, frame.calibrations, details)):
+            if d.hand is None or d.hand_mask is None:
+                seg = self._objects.get(c.name)
+                if isinstance(seg, CueObjects):
+                    seg.update_track(None, None)
+                continue
+            seg = self._detectors(c.name)[1]
+            if not isinstance(seg, CueObjects):
+                t0 = time.perf_counter()
+                out[i] = seg.segment(f.image, d.hand, d.hand_mask)
+                t["object mask"] += time.perf_counter() - t0
+                continue
+            cues = self._cues(f, c, t)
+            t0 = time.perf_counter()
+            d.candidates = tuple(seg.candidates(f.image, d.hand, d.hand_mask, cues))
+            t["object mask"] += time.perf_counter() - t0
+            cue_views.append(i)
+        if not cue_views:
+            return out
+        from perception.objects.stereo_select import choose_pair
+
+        t0 = time.perf_counter()
+        centre = np.nanmean(self.hand_points_base, axis=0) if self.hand_points_base is not None else None
+        chosen = choose_pair([frame.calibrations[i] for i in cue_views], [details[i].candidates for i in cue_views],
+                             self.cfg.object, self.cfg.triangulation.max_reprojection_px, centre)
+        for i, k in zip(cue_views, chosen):
+            d = details[i]
+            seg = self._objects[d.camera]
+            d.chosen = k
+            cand = d.candidates[k] if k is not None else None
+            out[i] = cand.mask() if cand is not None else None
+            seg.update_track(d.hand, cand if out[i] is not None else None)  # type: ignore[union-attr]
+        t["stereo choice"] += time.perf_counter() - t0
+        return out
+
+    def _cues(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float]) -> ViewCues:
+        cues = ViewCues(image_size=(calib.width, calib.height))
+        ocfg = self.cfg.object
+        if ocfg.cue_background:
+            cues.background = self._plate(calib)
+        if ocfg.cue_person:
+            t0 = time.perf_counter()
+            cues.person_prob = self._person(calib.name).prob(frame.image)
+            t["person"] += time.perf_counter() - t0
+        if ocfg.cue_robot and self.robot_in_view and self._T_base_tcp is not None:
+            from perception.objects.robot_mask import gripper_mask
+
+            t0 = time.perf_counter()
+            cues.robot_mask = gripper_mask(calib, self._T_base_tcp)
+            t["robot"] += time.perf_counter() - t0
+        return cues
+
+    def _fuse_wrist(self, calibs: Sequence[CameraCalibration], details: Sequence[ViewDetails]
+                    ) -> tuple[Mat4 | None, str, list[float | None]]:
+        """(wrist, source, each view's PnP distance from the triangulated wrist): triangulated landmarks
+        when two or more views see the hand; else the one view's PnP, flagged "pnp"."""
         seen = [i for i, d in enumerate(details) if d.hand is not None]
         self.hand_points_base = None
+        disagreement: list[float | None] = [None] * len(details)
         if len(seen) >= 2:
             model = next((details[i].hand.world_m for i in seen if details[i].hand.world_m is not None), None)  # type: ignore[union-attr]
             votes = [details[i].hand.handedness for i in seen]  # type: ignore[union-attr]
@@ -143,19 +271,28 @@ class RGBObserver(Observer):
                                                 model, handedness, self.cfg.hand.max_landmark_reprojection_px)
             if res is not None:
                 self.hand_points_base = res[1]
-                return res[0]
+                for i in seen:
+                    T = details[i].wrist_pnp
+                    if T is not None:
+                        disagreement[i] = float(np.linalg.norm(T[:3, 3] - res[0][:3, 3]))
+                return res[0], "triangulated", disagreement
         poses = [(d.pnp_rms_px, d.wrist_pnp) for d in details if d.wrist_pnp is not None]
         if not poses:
-            return None
-        return min(poses, key=lambda p: p[0] if p[0] is not None else np.inf)[1]
+            return None, "", disagreement
+        return min(poses, key=lambda p: p[0] if p[0] is not None else np.inf)[1], "pnp", disagreement
 
     def reset(self) -> None:
+        for ps in self._persons.values():
+            ps.reset()  # type: ignore[attr-defined]
         for h in self._hands.values():
             h.reset()
         for o in self._objects.values():
             o.reset()
 
     def close(self) -> None:
+        for ps in self._persons.values():
+            ps.close()  # type: ignore[attr-defined]
+        self._persons.clear()
         for h in self._hands.values():
             h.close()
         for o in self._objects.values():

@@ -94,6 +94,14 @@ class MediaPipeHands(HandDetector):
             if det is not None:
                 self._follow(det, w, h)
                 return det
+            # A small hand is often lost by the video-mode tracker for one frame: look again in the
+            # same crop and in one twice its size, in image mode, before giving the frame up.
+            for region in self._retry_regions(w, h):
+                det = self._run(self._searcher, image, region)
+                if det is not None:
+                    self._tracker_reset()
+                    self._follow(det, w, h)
+                    return det
             self._lost += 1
             if self._lost <= self.cfg.track_frames and self.last is not None:
                 self._tracker_reset()
@@ -108,6 +116,14 @@ class MediaPipeHands(HandDetector):
                 self._follow(det, w, h)
                 return det
         return None
+
+    def _retry_regions(self, w: int, h: int) -> list[Region]:
+        if self._crop is None:
+            return []
+        x0, y0, x1, y1 = self._crop
+        side = x1 - x0
+        big = square_region((x0 + x1) / 2, (y0 + y1) / 2, 2 * side, w, h)
+        return [self._crop] + ([big] if big != self._crop else [])
 
     def _search_regions(self, w: int, h: int) -> list[Region]:
         regions: list[Region] = []

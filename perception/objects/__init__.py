@@ -1,4 +1,4 @@
-"""The object held by the hand: box and mask per view (GrabCut, FastSAM, a 100DOH slot)."""
+"""The object held by the hand: box and mask per view (cue-based candidates, GrabCut, FastSAM, a 100DOH slot)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,10 @@ from perception.objects.base import ObjectDetection, ObjectSegmenter
 
 def make_object_segmenter(cfg: ObjectConfig) -> ObjectSegmenter:
     """The configured object backend. Heavy backends are imported only when chosen."""
+    if cfg.type == "cues":
+        from perception.objects.cues import CueObjects
+
+        return CueObjects(cfg)
     if cfg.type == "grabcut":
         from perception.objects.grabcut import GrabCutObjects
 
