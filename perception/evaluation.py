@@ -9,8 +9,8 @@ numbered from 0 in any zero padding, non-zero = object); per frame: valid (a pai
 the triangulation check passed), the worst reprojection error, where the wrist came from, the
 spread of the views' own (PnP) wrists and their largest distance from the triangulated one, the
 object centroid and its error against a reference (``--reference FILE``: a JSON list of
-``{"frame": i, "centroid_base": [x, y, z]}``, base frame, metres), the height of the object's
-two-view visual hull (its extent along the base z axis) from the chain's masks and, with
+``{"frame": i, "centroid_base": [x, y, z]}``, base frame, metres), the height of the object
+(upright: its masks' top and bottom points triangulated) from the chain's masks and, with
 ``--masks``, from the ground-truth masks. Written to ``--out`` (default
 ``<recording>/perception_eval``): ``frames.csv``, ``summary.json``, ``plots.png``; the summary
 table is printed.
@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from handover.errors import InputError
 from handover.types import CameraCalibration, StereoFrame
-from perception.triangulation import project_base_points, triangulate_centroid
+from perception.triangulation import triangulate_points
 
 log = logging.getLogger(__name__)
 
@@ -103,32 +103,24 @@ def iou(a: NDArray[np.bool_] | None, b: NDArray[np.bool_]) -> float:
     return float(np.count_nonzero(a & b)) / union if union else float("nan")
 
 
-def hull_height_m(calibs: Sequence[CameraCalibration], masks: Sequence[NDArray[np.bool_] | None],
-                  cube_m: float = 0.8, coarse_m: float = 0.01, fine_m: float = 0.003) -> float | None:
-    """The z extent (base frame) of the masks' visual hull, coarse to fine; None without two masks."""
+def height_m(calibs: Sequence[CameraCalibration], masks: Sequence[NDArray[np.bool_] | None],
+             rows: int = 2) -> float | None:
+    """The height of an upright object: the masks' top and bottom points (the mean pixel of their top
+    and bottom ``rows`` rows) triangulated, and their distance; None without two masks. (A two-view
+    visual hull is no measure of height: its cones' intersection reaches far above and below.)"""
     pairs = [(c, m) for c, m in zip(calibs, masks) if m is not None and np.any(m)]
     if len(pairs) < 2:
         return None
-    tri = triangulate_centroid(pairs, max_reprojection_px=1e9)
-    if tri.point_base is None:
+    px = np.full((len(pairs), 2, 2), np.nan)
+    for i, (_, m) in enumerate(pairs):
+        ys, xs = np.nonzero(m)
+        top, bottom = ys <= ys.min() + rows - 1, ys >= ys.max() - rows + 1
+        px[i, 0] = xs[top].mean(), ys[top].mean()
+        px[i, 1] = xs[bottom].mean(), ys[bottom].mean()
+    points, _ = triangulate_points([c for c, _ in pairs], px)
+    if not np.all(np.isfinite(points)):
         return None
-    lo, hi = tri.point_base - cube_m / 2, tri.point_base + cube_m / 2
-    for step in (coarse_m, fine_m):
-        axes = [np.arange(lo[i], hi[i] + step / 2, step) for i in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        inside = np.ones(len(pts), bool)
-        for calib, m in pairs:
-            uv, front = project_base_points(calib, pts)
-            u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
-            ok = front & (u >= 0) & (u < calib.width) & (v >= 0) & (v < calib.height)
-            hit = np.zeros(len(pts), bool)
-            hit[ok] = m[v[ok], u[ok]]
-            inside &= hit
-        if not inside.any():
-            return None
-        occ = pts[inside]
-        lo, hi = occ.min(axis=0) - 2 * step, occ.max(axis=0) + 2 * step
-    return float(occ[:, 2].max() - occ[:, 2].min())
+    return float(np.linalg.norm(points[0] - points[1]))
 
 
 # ----------------------------------------------------------------------------- the run
@@ -186,10 +178,10 @@ def _frame_row(frame: StereoFrame, obs: Any, gt: dict[str, NDArray[np.bool_]], r
                                                                           and obs.valid) else None
     calibs = frame.calibrations
     if heights:
-        h = hull_height_m(calibs, [v.object_mask for v in obs.views]) if obs.valid else None
+        h = height_m(calibs, [v.object_mask for v in obs.views]) if obs.valid else None
         row["height_m"] = round(h, 4) if h is not None else None
         if gt:
-            hr = hull_height_m(calibs, [gt.get(cal.name) for cal in calibs])
+            hr = height_m(calibs, [gt.get(cal.name) for cal in calibs])
             row["ref_height_m"] = round(hr, 4) if hr is not None else None
     return row
 

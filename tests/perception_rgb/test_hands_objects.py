@@ -138,7 +138,8 @@ def test_observer_finds_the_pair_and_passes_the_check(stereo):
     assert np.linalg.norm(obs.object_centroid_base - centre) < 0.03
     for v in obs.views:
         assert not np.any(v.object_mask & v.hand_mask)
-    assert obs.T_base_wrist is not None and set(obs_.timings_s) == {"hand", "wrist pose", "object mask", "triangulation"}
+    assert obs.T_base_wrist is not None and obs.wrist_source == "triangulated"
+    assert set(obs_.timings_s) == {"hand", "wrist pose", "person", "robot", "object mask", "stereo choice", "triangulation"}
 
 
 def test_observer_without_a_hand_in_one_view(stereo):
@@ -146,7 +147,7 @@ def test_observer_without_a_hand_in_one_view(stereo):
     truths["right"] = None
     obs = RGBObserver(PerceptionConfig(), hand_factory=lambda n: TruthHands(truths[n], MODEL, 1280, 720)).observe(frame)
     assert not obs.valid and obs.views[1].hand_box is None and obs.object_centroid_base is None
-    assert obs.T_base_wrist is not None  # the left view's PnP
+    assert obs.T_base_wrist is not None and obs.wrist_source == "pnp"  # the left view's PnP, flagged
 
 
 def test_observer_rejects_an_image_of_the_wrong_size(stereo):
