@@ -91,6 +91,10 @@ class HandConfig(Section):
     # ... and this many tiles of tile_px squares per frame, round robin (0: no tiles).
     tiles_per_frame: int = Field(default=1, ge=0, le=32)
     tile_px: int = Field(default=400, ge=96, le=2160)
+    # A hand one view sees and another does not is searched in the other along its epipolar line
+    # (depths epipolar_depth_m from the seeing camera), in this many crops per frame, round robin.
+    epipolar_crops_per_frame: int = Field(default=3, ge=0, le=32)
+    epipolar_depth_m: tuple[float, float] = (0.3, 3.0)
     # Silhouette widths as fractions of the palm length (wrist to middle knuckle) in the image.
     finger_width_ratio: float = Field(default=0.22, gt=0, le=1)
     thumb_width_ratio: float = Field(default=0.26, gt=0, le=1)

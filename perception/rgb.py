@@ -95,6 +95,7 @@ class RGBObserver(Observer):
         self._persons: dict[str, object] = {}
         self.robot_in_view = robot_in_view
         self._T_base_tcp: Mat4 | None = None
+        self._epi_turn: dict[str, int] = {}
         self.timings_s: dict[str, float] = {}  # the last frame's time per stage (benchmark, logs)
         self.details: list[ViewDetails] = []  # the last frame's per-view details
         self.hand_points_base: np.ndarray | None = None  # the last fused 3-D landmarks (21, 3)
@@ -147,6 +148,7 @@ class RGBObserver(Observer):
         t = dict.fromkeys(STAGES, 0.0)
         calibs = frame.calibrations
         details = [self._hand_view(f, c, t) for f, c in zip(frame.frames, calibs)]
+        self._epipolar_search(frame, details, t)
         t0 = time.perf_counter()
         fused, source, disagreement = self._fuse_wrist(calibs, details)
         t["wrist pose"] += time.perf_counter() - t0
@@ -185,6 +187,11 @@ class RGBObserver(Observer):
         hands, _ = self._detectors(calib.name)
         t0 = time.perf_counter()
         hand = hands.detect(image)
+        t["hand"] += time.perf_counter() - t0
+        return self._with_hand(calib, hand, t)
+
+    def _with_hand(self, calib: CameraCalibration, hand: HandDetection | None, t: dict[str, float]) -> ViewDetails:
+        t0 = time.perf_counter()
         hand_mask = hand_silhouette(hand.landmarks_px, calib.width, calib.height, self.cfg.hand) if hand else None
         t["hand"] += time.perf_counter() - t0
         det = ViewDetails(calib.name, hand, hand_mask=hand_mask)
@@ -197,6 +204,31 @@ class RGBObserver(Observer):
                 det.wrist_pnp, _, det.pnp_rms_px = pose
         t["wrist pose"] += time.perf_counter() - t0
         return det
+
+    def _epipolar_search(self, frame: StereoFrame, details: list[ViewDetails], t: dict[str, float]) -> None:
+        """Views without a hand, where another has one: search crops along that hand's epipolar line."""
+        seen = [d for d in details if d.hand is not None]
+        n = self.cfg.hand.epipolar_crops_per_frame
+        if not seen or len(seen) == len(details) or n <= 0:
+            return
+        from perception.hands.epipolar import epipolar_regions
+
+        src = max(seen, key=lambda d: d.hand.score)  # type: ignore[union-attr]
+        src_calib = next(c for c in frame.calibrations if c.name == src.camera)
+        for i, (f, c) in enumerate(zip(frame.frames, frame.calibrations)):
+            d = details[i]
+            det = self._hands.get(c.name)
+            if d.hand is not None or not hasattr(det, "detect_in"):
+                continue
+            t0 = time.perf_counter()
+            regions = epipolar_regions(src_calib, src.hand, c, self.cfg.hand)  # type: ignore[arg-type]
+            k = self._epi_turn.get(c.name, 0)
+            pick = [regions[(k + j) % len(regions)] for j in range(min(n, len(regions)))] if regions else []
+            self._epi_turn[c.name] = k + len(pick)
+            hand = det.detect_in(f.image, pick)  # type: ignore[union-attr]
+            t["hand"] += time.perf_counter() - t0
+            if hand is not None:
+                details[i] = self._with_hand(c, hand, t)
 
     def _objects_all(self, frame: StereoFrame, details: Sequence[ViewDetails],
                      t: dict[str, float]) -> list[ObjectDetection | None]:

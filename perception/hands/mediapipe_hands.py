@@ -117,6 +117,21 @@ class MediaPipeHands(HandDetector):
                 return det
         return None
 
+    def detect_in(self, image: NDArray[np.uint8], regions: list[Region]) -> HandDetection | None:
+        """Search only these regions (image mode); a hand found there is tracked from now on.
+
+        The observer passes crops along the epipolar line of a hand another view sees: a small hand
+        the tiles miss is found in the first frames."""
+        h, w = image.shape[:2]
+        for region in regions:
+            det = self._run(self._searcher, image, region)
+            if det is not None:
+                self._tracker_reset()
+                self._crop = None
+                self._follow(det, w, h)
+                return det
+        return None
+
     def _retry_regions(self, w: int, h: int) -> list[Region]:
         if self._crop is None:
             return []

@@ -30,7 +30,7 @@ def test_observation_log_lines(tmp_path, stereo):
     assert set(rec) >= {"frame", "t_s", "views", "object_centroid_base", "reprojection_px", "valid"}
     assert rec["valid"] is True and len(rec["object_centroid_base"]) == 3 and len(rec["reprojection_px"]) == 2
     v = rec["views"][0]
-    assert set(v) == {"name", "hand", "hand_box", "object_box", "wrist_base"} and len(v["hand_box"]) == 4
+    assert set(v) == {"name", "hand", "hand_box", "object_box", "wrist_base", "wrist_disagreement_m"} and len(v["hand_box"]) == 4
     from handover.types import Observation, ViewObservation
 
     empty = Observation(3, 1.0, (ViewObservation("left"),))
