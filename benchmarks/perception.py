@@ -5,9 +5,12 @@
 Sections (``--stages``, comma-separated):
   geometry  visual hull carve, mask outlier removal, quality, grasp sampling (200), hand filter,
             on one stereo pair of 640x480 masks (a hand holding a cup), 0.52 m cube, 1 cm voxels.
-  rgb       the RGB observer on a stereo pair at 1280x720: MediaPipe hand (tracked in its crop) +
-            silhouette, wrist pose (PnP per view + two-view triangulation), object mask (GrabCut),
-            the triangulation check; a drawn hand ~60-110 px tall holding a red ball.
+  rgb       the RGB observer on the composite handover footage at 1280x720 (benchmarks/footage.py:
+            the real hand-held glass of ../shared/real/choc_handheld in the real lode_bottle stereo
+            pair, hand ~70-90 px): MediaPipe hand (tracked in its crop) + silhouette, wrist pose
+            (PnP per view + two-view triangulation), the cue-based object candidates (person =
+            selfie segmentation, background plate, robot, skin, ring), the stereo choice, the
+            triangulation check; the default config, then each cue off (its cost: the difference).
 
 Each section is a function returning {stage: [seconds per run]}; add new sections to ``SECTIONS``.
 Not a timed test: the figures depend on the machine. Exit codes: 0 done, 2 bad arguments.
@@ -49,7 +52,7 @@ def _timed(timings: Timings, stage: str, fn: Callable[[], object]) -> object:
 def bench_geometry(repeats: int, warmup: int) -> dict[str, SectionResult]:
     """Visual hull + outlier removal + quality + 200 grasps + hand filter, for a cup and a box,
     from masks only and with aligned depth (the hull's depth carving)."""
-    from tests.perception.synthetic import box_object, cylinder_object, make_scene
+    from benchmarks.scenes import box_object, cylinder_object, make_scene
 
     return {
         f"geometry, {name}{', depth' if depth else ''}": _geometry_scene(make_scene(obj, with_depth=depth), repeats,
@@ -92,50 +95,53 @@ def _geometry_scene(scene: object, repeats: int, warmup: int) -> SectionResult:
     return SectionResult(timings, counts)
 
 
-def _rgb_frame(palm_px: float):
-    """A stereo pair at 1280x720: a drawn hand (upright) at a 3-D wrist position, a red ball in its grip."""
-    import cv2
-    import numpy as np
+CUES_OFF = ("cue_person", "cue_background", "cue_robot", "cue_stereo", "cue_tracking", "cue_skin", "cue_ring")
 
-    from handover.types import CameraFrame, StereoFrame
-    from perception.triangulation import project_base_points
-    from tests.perception_rgb.conftest import make_calib
-    from tests.perception_rgb.synthetic_hand import draw_hand
 
-    calibs = (make_calib("left", [0.2, 0.9, 0.6]), make_calib("right", [0.2, -0.9, 0.6]))
-    wrist = np.array([0.6, 0.0, 0.30])
-    ball = wrist + np.array([0.0, 0.0, 0.09])
-    frames = []
-    rng = np.random.default_rng(0)
-    for c in calibs:
-        noise = cv2.resize(rng.normal(0, 6, (90, 160, 3)), (c.width, c.height))
-        img = np.clip(np.array([70.0, 80.0, 95.0]) + noise, 0, 255).astype(np.uint8)
-        u, v = project_base_points(c, wrist[None])[0][0]
-        bu, bv = project_base_points(c, ball[None])[0][0]
-        cv2.circle(img, (int(bu), int(bv)), int(0.55 * palm_px), (200, 30, 30), -1, cv2.LINE_AA)
-        draw_hand(img, (u, v), palm_px)
-        frames.append(CameraFrame(c.name, 0, 0.0, img))
-    return StereoFrame(0, 0.0, tuple(frames), calibs)
+def _footage_frames(n: int) -> list:
+    """The composite handover footage (benchmarks/footage.py: the real choc hand-held glass in the
+    real lode_bottle stereo pair, 1280x720), read into memory."""
+    import tempfile
+
+    from benchmarks.footage import REAL, write_footage
+    from perception.evaluation import _frames
+
+    if not (REAL / "lode_bottle").is_dir():
+        raise SystemExit(f"error: the rgb section needs the real data in {REAL}")
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = write_footage(Path(tmp) / "rec", frames=n, empty_frames=0)
+        return list(_frames(rec, None))
 
 
 def bench_rgb(repeats: int, warmup: int) -> dict[str, SectionResult]:
-    """The RGB observer, steady state (hand tracked in both views), at two hand sizes."""
-    return {f"rgb 1280x720 stereo, hand ~{int(2.1 * palm)} px tall": _rgb_scene(palm, repeats, warmup)
-            for palm in (30.0, 50.0)}
+    """The RGB observer with the default cues, then with each cue off (its cost is the difference)."""
+    frames = _footage_frames(40)
+    out = {"rgb 1280x720 stereo, composite footage, all cues on": _rgb_run(frames, {}, repeats, warmup)}
+    for key in CUES_OFF:
+        out[f"rgb, {key} off"] = _rgb_run(frames, {key: False}, repeats, warmup)
+    return out
 
 
-def _rgb_scene(palm_px: float, repeats: int, warmup: int) -> SectionResult:
+def _rgb_run(frames: list, change: dict[str, bool], repeats: int, warmup: int) -> SectionResult:
+    import numpy as np
+
     from perception.config import PerceptionConfig
     from perception.rgb import STAGES, RGBObserver
 
-    frame = _rgb_frame(palm_px)
-    observer = RGBObserver(PerceptionConfig())
+    cfg = PerceptionConfig()
+    cfg = cfg.model_copy(update={"object": cfg.object.model_copy(update=change)})
+    # The robot cue runs on live cameras only; here it is on, with the gripper parked away from the hand.
+    observer = RGBObserver(cfg, robot_in_view=True)
+    T_base_tcp = np.eye(4)
+    T_base_tcp[:3, 3] = [0.5, -0.3, 0.4]
+    observer.set_robot_pose(T_base_tcp)
     timings: Timings = {}
     found = valid = 0
-    for _ in range(max(warmup, 15)):  # the search sweeps the tiles until both views track the hand
-        observer.observe(frame)
+    for k in range(max(warmup, 5)):
+        observer.observe(frames[k % len(frames)])
     calls0 = sum(h.calls for h in observer._hands.values())  # type: ignore[attr-defined]
-    for _ in range(repeats):
+    for k in range(repeats):
+        frame = frames[(k + warmup) % len(frames)]
         t0 = time.perf_counter()
         obs = observer.observe(frame)
         total = time.perf_counter() - t0
@@ -147,7 +153,7 @@ def _rgb_scene(palm_px: float, repeats: int, warmup: int) -> SectionResult:
     calls = sum(h.calls for h in observer._hands.values()) - calls0  # type: ignore[attr-defined]
     observer.close()
     return SectionResult(timings, {"hands found (views x runs)": found, "valid": valid,
-                                   "mediapipe calls / frame": round(calls / repeats, 2)})  # type: ignore[dict-item]
+                                   "mediapipe hand calls / frame": round(calls / repeats, 2)})  # type: ignore[dict-item]
 
 
 SECTIONS: dict[str, Callable[[int, int], dict[str, SectionResult]]] = {"geometry": bench_geometry, "rgb": bench_rgb}
@@ -159,6 +165,10 @@ def report(section: str, result: SectionResult) -> None:
     timings = result.timings
     print(f"\n[{section}] latency, ms ({len(timings['total'])} runs)")
     print("  " + ", ".join(f"{k}: {v}" for k, v in result.counts.items()))
+    if ", " in section and section.endswith(" off"):  # a cue-off run: its total only
+        ms = np.asarray(timings["total"]) * 1e3
+        print(f"  total p50 {np.percentile(ms, 50):8.2f}  p95 {np.percentile(ms, 95):8.2f}")
+        return
     print(f"  {'stage':<18} {'p50':>8} {'p95':>8}")
     for stage, secs in timings.items():
         ms = np.asarray(secs) * 1e3

@@ -42,6 +42,7 @@ from perception.objects.grabcut import grip_seed
 log = logging.getLogger(__name__)
 
 Region = tuple[int, int, int, int]
+SKIN_Y_SIGMA = 14.0  # brightness deviation floor of the skin model (8-bit): shading and highlights
 
 
 @dataclass
@@ -305,7 +306,7 @@ def skin_pixels(crop: NDArray[np.uint8], core: NDArray[np.bool_], lm: NDArray[np
     sample = np.concatenate([ycc[core], ycc[idx[:, 1], idx[:, 0]]])
     med = np.median(sample, axis=0)
     mad = np.median(np.abs(sample - med), axis=0) * 1.4826
-    sigma = np.maximum(mad, np.array([14.0, 4.0, 4.0], np.float32))
+    sigma = np.maximum(mad, np.array([SKIN_Y_SIGMA, 4.0, 4.0], np.float32))
     d = np.abs(ycc - med) / sigma
     return np.all(d < max_sigma, axis=2)
 
