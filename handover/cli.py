@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--seconds", type=float, metavar="S")
+    p.add_argument("--background", action="store_true",
+                   help="record the empty cell's background plate per camera (DIR/background/<camera>.png)")
+    p.add_argument("--frames", type=int, metavar="N", default=30, help="--background: frames per plate (median)")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("eval-perception", help="the RGB perception chain on a recording: per-frame figures, CSV, plots")
@@ -222,6 +225,15 @@ def cmd_record(args: argparse.Namespace) -> ExitCode:
     from perception.cameras.recording import record
 
     cfg = _load(args)
+    if args.background:
+        from perception.cameras.background import record_background
+
+        plates = record_background(cfg, Path(args.out), frames=args.frames)
+        names = [v.name for v in cfg.cameras.views]
+        for name, path in plates.items():
+            key = f"cameras.views[{names.index(name)}].background" if name in names else "cameras.views[].background"
+            print(f"background plate of {name}: {path} (set {key}: {path})")
+        return ExitCode.OK
     if args.seconds is not None and args.seconds <= 0:
         raise InputError(f"--seconds {args.seconds}: must be positive")
     summary = record(cfg, Path(args.out), seconds=args.seconds)

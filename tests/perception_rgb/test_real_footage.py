@@ -83,3 +83,24 @@ def test_composite_handover_footage(tmp_path):
     assert res.summary["centroid_error_m_median"] <= 0.03
     errs = [r["centroid_error_m"] for r in rows if r["centroid_error_m"] is not None]
     assert np.median(errs) == pytest.approx(res.summary["centroid_error_m_median"])
+
+
+def test_record_background_plate_and_the_observer_uses_it(tmp_path, capsys):
+    """`handover record --background` on a recording source writes the median plate, which the
+    observer reads from cameras.views[].background (a wrong size is bad input naming the key)."""
+    rc = main(["record", "--background", "--frames", "1", "--out", str(tmp_path),
+               "--set", "cameras.type=recording", "--set", f"cameras.recording={DATA / 'lode_bottle'}"])
+    assert rc == 0
+    plate = tmp_path / "background" / "left.png"
+    assert plate.is_file() and "set cameras.views[0].background" in capsys.readouterr().out
+    from perception.cameras.recording import load_recording
+    from perception.config import CameraConfig
+    from perception.rgb import load_plate
+
+    calib = load_recording(DATA / "lode_bottle").cameras[0].calibration
+    assert load_plate(plate, calib, "cameras.views[0].background").shape == (720, 1280, 3)
+    obs_ = RGBObserver(PerceptionConfig(), [CameraConfig(name="left", background=str(DATA / "choc_handheld" / "cam" / "000000.png"))])
+    from handover.errors import InputError
+
+    with pytest.raises(InputError, match=r"cameras.views\[0\].background: .* is 640x480 but camera left is 1280x720"):
+        obs_._plate(calib)
