@@ -142,12 +142,15 @@ def _rgb_run(frames: list, change: dict[str, bool], repeats: int, warmup: int) -
     calls0 = sum(h.calls for h in observer._hands.values())  # type: ignore[attr-defined]
     for k in range(repeats):
         frame = frames[(k + warmup) % len(frames)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         obs = observer.observe(frame)
-        total = time.perf_counter() - t0
+        total, cpu = time.perf_counter() - t0, time.process_time() - c0
         for stage in STAGES:
             timings.setdefault(stage, []).append(observer.timings_s[stage])
         timings.setdefault("total", []).append(total)
+        # CPU time of the whole process (all threads) per frame: on a machine shared with other
+        # work the wall time above includes waiting for a core; this does not.
+        timings.setdefault("total CPU", []).append(cpu)
         found += sum(v.hand_box is not None for v in obs.views)
         valid += int(obs.valid)
     calls = sum(h.calls for h in observer._hands.values()) - calls0  # type: ignore[attr-defined]
@@ -160,14 +163,18 @@ SECTIONS: dict[str, Callable[[int, int], dict[str, SectionResult]]] = {"geometry
 
 
 def report(section: str, result: SectionResult) -> None:
+    import os
+
     import numpy as np
 
+    print(f"\n(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)", end="")
     timings = result.timings
     print(f"\n[{section}] latency, ms ({len(timings['total'])} runs)")
     print("  " + ", ".join(f"{k}: {v}" for k, v in result.counts.items()))
     if ", " in section and section.endswith(" off"):  # a cue-off run: its total only
-        ms = np.asarray(timings["total"]) * 1e3
-        print(f"  total p50 {np.percentile(ms, 50):8.2f}  p95 {np.percentile(ms, 95):8.2f}")
+        for key in ("total", "total CPU"):
+            ms = np.asarray(timings[key]) * 1e3
+            print(f"  {key:<18} {np.percentile(ms, 50):8.2f} {np.percentile(ms, 95):8.2f}")
         return
     print(f"  {'stage':<18} {'p50':>8} {'p95':>8}")
     for stage, secs in timings.items():
