@@ -111,8 +111,12 @@ class RGBObserver(Observer):
         """Load every view's models now (raises ``NotAvailableError`` for a missing backend at start)."""
         for n in names:
             self._detectors(n)
-            if self._person_on():
-                self._person(n)
+        if self._person_on():
+            # Only check that the model is there: the selfie graph is built on the thread that runs it
+            # (built on the main thread and run on the perception worker, it crashed the process).
+            from perception.objects.person import _selfie_module
+
+            _selfie_module()
 
     def set_robot_pose(self, T_base_tcp: Mat4 | None) -> None:
         """The measured tool pose of this frame (the robot cue; ignored unless ``robot_in_view``)."""
