@@ -50,6 +50,7 @@ cameras:
       depth: false               # also stream aligned depth, for the depth baseline (bool)
       calibration: calib/left.yaml   # K, dist, width, height, T_base_cam from calibrate-handeye (path)
       roi: []                    # hand search region [x0, y0, x1, y1] (px); empty: whole image
+      background: ''             # empty-cell plate from `handover record --background` (path); empty: none
     - name: right                # view name
       serial: "012345678902"     # RealSense serial number (string)
       width: 1280                # colour width (px)
@@ -58,6 +59,7 @@ cameras:
       depth: false               # aligned depth (bool)
       calibration: calib/right.yaml  # calibration file (path)
       roi: []                    # hand search region (px)
+      background: ''             # background plate (path)
   sync_tolerance_s: 0.02         # views' capture times may differ by this much to pair (s)
   frame_timeout_s: 2.0           # no frame for this long: hardware fault (s)
   recording: ''                  # recording folder or file, for cameras.type recording (path)
@@ -85,12 +87,15 @@ perception:
     full_frame: true             # also search the whole frame when the crop fails (bool)
     tiles_per_frame: 1           # tiles searched per frame when nothing is tracked (count)
     tile_px: 400                 # tile side (px)
+    epipolar_crops_per_frame: 3  # crops along the epipolar line of a hand another view sees (count)
+    epipolar_depth_m: [0.3, 3.0] # depths searched along that line, from the seeing camera (m)
     finger_width_ratio: 0.22     # finger capsule width, in palm widths (x)
     thumb_width_ratio: 0.26      # thumb capsule width, in palm widths (x)
     palm_margin_ratio: 0.05      # palm polygon margin, in palm widths (x)
     max_landmark_reprojection_px: 12.0   # triangulated landmarks farther than this are dropped (px)
+    max_wrist_disagreement_m: 0.10   # a view's PnP wrist this far from the triangulated one is reported, not used (m)
   object:
-    type: grabcut                # grabcut (no weights) | fastsam (weights) | hodetector (weights)
+    type: cues                   # cues (no weights) | grabcut (no weights) | fastsam (weights) | doh100 (weights)
     weights: ''                  # FastSAM / 100DOH weights file (path)
     device: cpu                  # cpu | cuda
     search_scale: 2.2            # object search box around the hand, in hand sizes (x)
@@ -101,6 +106,20 @@ perception:
     fastsam_imgsz: 640           # FastSAM input size (px)
     fastsam_conf: 0.4            # FastSAM confidence threshold (0-1)
     fastsam_iou: 0.9             # FastSAM NMS IoU (0-1)
+    cue_ring: true               # type cues: candidates in a ring all round the hand (off: beyond the fingertips)
+    cue_grabcut: false           # GrabCut refines the candidates (measured worse, README)
+    cue_skin: true               # the hand is its skin-coloured pixels round the landmark silhouette
+    cue_person: true             # MediaPipe selfie segmentation rules out the room
+    cue_background: true         # the background plate rules out the static cell
+    cue_robot: true              # the gripper, projected from the measured pose, is never the object (live)
+    cue_stereo: true             # the candidate pair is chosen across the views
+    cue_tracking: true           # the object's place relative to the hand is carried over
+    person_every_frames: 2       # selfie segmentation per view every n frames (count)
+    person_min_prob: 0.15        # person probability below this is the room (0-1)
+    background_diff: 22.0        # difference from the plate that counts as a change (8-bit)
+    track_frames: 10             # a lost object's place is kept this many frames (count)
+    max_candidates: 4            # object candidates per view (count)
+    object_size_m: [0.025, 0.22] # a held object's equivalent diameter (m)
   reconstruction:
     type: visual_hull            # visual_hull | depth | stereoho
     cube_m: 0.52                 # grid side centred on the wrist (m; the reference: 0.52)

@@ -94,7 +94,15 @@ class HandConfig(Section):
     # A hand one view sees and another does not is searched in the other along its epipolar line
     # (depths epipolar_depth_m from the seeing camera), in this many crops per frame, round robin.
     epipolar_crops_per_frame: int = Field(default=3, ge=0, le=32)
-    epipolar_depth_m: tuple[float, float] = (0.3, 3.0)
+    epipolar_depth_m: list[float] = Field(default_factory=lambda: [0.3, 3.0], min_length=2, max_length=2)
+
+    @model_validator(mode="after")
+    def _depths(self) -> "HandConfig":
+        near, far = self.epipolar_depth_m
+        if not 0.05 <= near < far <= 20.0:
+            raise ValueError(f"epipolar_depth_m must be [near, far] with 0.05 <= near < far <= 20 m, "
+                             f"got {list(self.epipolar_depth_m)}")
+        return self
     # Silhouette widths as fractions of the palm length (wrist to middle knuckle) in the image.
     finger_width_ratio: float = Field(default=0.22, gt=0, le=1)
     thumb_width_ratio: float = Field(default=0.26, gt=0, le=1)
@@ -129,7 +137,14 @@ class ObjectConfig(Section):
     track_frames: int = Field(default=10, ge=0, le=300)  # a lost object's position is kept this many frames
     max_candidates: int = Field(default=4, ge=1, le=16)  # per view
     # A held container's equivalent diameter (m); candidates outside are penalised in the stereo choice.
-    object_size_m: tuple[float, float] = (0.025, 0.22)
+    object_size_m: list[float] = Field(default_factory=lambda: [0.025, 0.22], min_length=2, max_length=2)
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "ObjectConfig":
+        lo, hi = self.object_size_m
+        if not 0 < lo < hi <= 2.0:
+            raise ValueError(f"object_size_m must be [min, max] with 0 < min < max <= 2 m, got {list(self.object_size_m)}")
+        return self
     weights: str = ""  # fastsam / doh100 checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
     # The object is searched in the hand's box grown by this factor (it is held, so it is near).
