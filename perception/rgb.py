@@ -34,7 +34,7 @@ from perception.hands.pose import refine_wrist_by_triangulation, wrist_pose_pnp
 from perception.objects import ObjectDetection, ObjectSegmenter, make_object_segmenter
 from perception.objects.cues import Candidate, CueObjects, ViewCues
 from perception.observer import Observer
-from perception.triangulation import triangulate_centroid
+from perception.triangulation import mask_centroid, triangulate_centroid
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,16 @@ def load_plate(path: str | Path, calib: CameraCalibration, key: str) -> np.ndarr
         raise InputError(f"{key}: {path} is {img.shape[1]}x{img.shape[0]} but camera {calib.name} is "
                          f"{calib.width}x{calib.height}")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _centroid_in_box(view: ViewObservation) -> tuple[float, float] | None:
+    """The object mask's centroid, its moments taken inside its box only (the same figure as over
+    the whole image, without scanning a 1280x720 mask)."""
+    if view.object_mask is None or view.object_box is None:
+        return None
+    x0, y0, x1, y1 = (int(v) for v in view.object_box)
+    c = mask_centroid(view.object_mask[y0:y1 + 1, x0:x1 + 1])
+    return (c[0] + x0, c[1] + y0) if c is not None else None
 
 
 class RGBObserver(Observer):
@@ -172,7 +182,7 @@ class RGBObserver(Observer):
             if rejected:
                 log.info("camera %s: its PnP wrist is %.2f m from the triangulated one (not used)", d.camera, dis)
         t0 = time.perf_counter()
-        tri = triangulate_centroid([(c, v.object_mask) for c, v in zip(calibs, views)],
+        tri = triangulate_centroid([(c, _centroid_in_box(v)) for c, v in zip(calibs, views)],
                                    self.cfg.triangulation.max_reprojection_px)
         t["triangulation"] += time.perf_counter() - t0
         valid = bool(views) and all(v.has_pair for v in views) and tri.valid

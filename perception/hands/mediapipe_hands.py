@@ -95,7 +95,7 @@ class MediaPipeHands(HandDetector):
                 self._follow(det, w, h)
                 return det
             # A small hand is often lost by the video-mode tracker for one frame: look again in the
-            # same crop and in one twice its size, in image mode, before giving the frame up.
+            # same crop in image mode before giving the frame up (one extra call on a miss only).
             for region in self._retry_regions(w, h):
                 det = self._run(self._searcher, image, region)
                 if det is not None:
@@ -135,10 +135,7 @@ class MediaPipeHands(HandDetector):
     def _retry_regions(self, w: int, h: int) -> list[Region]:
         if self._crop is None:
             return []
-        x0, y0, x1, y1 = self._crop
-        side = x1 - x0
-        big = square_region((x0 + x1) / 2, (y0 + y1) / 2, 2 * side, w, h)
-        return [self._crop] + ([big] if big != self._crop else [])
+        return [self._crop]
 
     def _search_regions(self, w: int, h: int) -> list[Region]:
         regions: list[Region] = []

@@ -72,9 +72,11 @@ class Candidate:
         w, h = self.image_size
         x0, y0, x1, y1 = self.region
         full = np.zeros((h, w), bool)
-        full[y0:y1, x0:x1] = cv2.resize(self.small.astype(np.uint8), (x1 - x0, y1 - y0),
-                                        interpolation=cv2.INTER_NEAREST) > 0
-        box = mask_box(full)
+        window = cv2.resize(self.small.astype(np.uint8), (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST) > 0
+        full[y0:y1, x0:x1] = window
+        box = mask_box(window)  # in the region only: a full-image scan costs milliseconds
+        if box is not None:
+            box = (box[0] + x0, box[1] + y0, box[2] + x0, box[3] + y0)
         return ObjectDetection(box, full, score=float(np.exp(-self.cost))) if box is not None else None
 
 
