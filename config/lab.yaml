@@ -116,7 +116,7 @@ perception:
     cue_tracking: true           # the object's place relative to the hand is carried over
     person_every_frames: 2       # selfie segmentation per view every n frames (count)
     person_min_prob: 0.15        # person probability below this is the room (0-1)
-    background_diff: 22.0        # difference from the plate that counts as a change (8-bit)
+    background_diff: 12.0        # difference from the plate that counts as a change (8-bit)
     track_frames: 10             # a lost object's place is kept this many frames (count)
     max_candidates: 4            # object candidates per view (count)
     object_size_m: [0.025, 0.22] # a held object's equivalent diameter (m)

@@ -133,7 +133,8 @@ class ObjectConfig(Section):
     cue_tracking: bool = True
     person_every_frames: int = Field(default=2, ge=1, le=30)  # selfie segmentation per view every n frames
     person_min_prob: float = Field(default=0.15, ge=0, lt=1)  # below: the room, never the object
-    background_diff: float = Field(default=22.0, gt=0, le=255)  # 8-bit difference from the plate that is a change
+    # 8-bit difference from the plate that is a change (22 missed a glass in front of the white wall; README)
+    background_diff: float = Field(default=12.0, gt=0, le=255)
     track_frames: int = Field(default=10, ge=0, le=300)  # a lost object's position is kept this many frames
     max_candidates: int = Field(default=4, ge=1, le=16)  # per view
     # A held container's equivalent diameter (m); candidates outside are penalised in the stereo choice.
