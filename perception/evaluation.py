@@ -97,8 +97,9 @@ def read_mask(path: Path, calib: CameraCalibration) -> NDArray[np.bool_]:
 
 # ----------------------------------------------------------------------------- geometry
 def iou(a: NDArray[np.bool_] | None, b: NDArray[np.bool_]) -> float:
+    """Intersection over union; NaN where both are empty (nothing to find, nothing found)."""
     if a is None:
-        return 0.0
+        return 0.0 if np.any(b) else float("nan")
     union = np.count_nonzero(a | b)
     return float(np.count_nonzero(a & b)) / union if union else float("nan")
 
