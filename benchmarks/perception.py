@@ -98,31 +98,31 @@ def _geometry_scene(scene: object, repeats: int, warmup: int) -> SectionResult:
 CUES_OFF = ("cue_person", "cue_background", "cue_robot", "cue_stereo", "cue_tracking", "cue_skin", "cue_ring")
 
 
-def _footage_frames(n: int) -> list:
+def _footage_frames(n: int, out: Path) -> list:
     """The composite handover footage (benchmarks/footage.py: the real choc hand-held glass in the
-    real lode_bottle stereo pair, 1280x720), read into memory."""
-    import tempfile
-
+    real lode_bottle stereo pair, 1280x720, with its background plates), read into memory."""
     from benchmarks.footage import REAL, write_footage
     from perception.evaluation import _frames
 
     if not (REAL / "lode_bottle").is_dir():
         raise SystemExit(f"error: the rgb section needs the real data in {REAL}")
-    with tempfile.TemporaryDirectory() as tmp:
-        rec = write_footage(Path(tmp) / "rec", frames=n, empty_frames=0)
-        return list(_frames(rec, None))
+    return list(_frames(write_footage(out, frames=n, empty_frames=0), None))
 
 
 def bench_rgb(repeats: int, warmup: int) -> dict[str, SectionResult]:
     """The RGB observer with the default cues, then with each cue off (its cost is the difference)."""
-    frames = _footage_frames(40)
-    out = {"rgb 1280x720 stereo, composite footage, all cues on": _rgb_run(frames, {}, repeats, warmup)}
-    for key in CUES_OFF:
-        out[f"rgb, {key} off"] = _rgb_run(frames, {key: False}, repeats, warmup)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "rec"
+        frames = _footage_frames(40, rec)
+        out = {"rgb 1280x720 stereo, composite footage, all cues on": _rgb_run(frames, rec, {}, repeats, warmup)}
+        for key in CUES_OFF:
+            out[f"rgb, {key} off"] = _rgb_run(frames, rec, {key: False}, repeats, warmup)
     return out
 
 
-def _rgb_run(frames: list, change: dict[str, bool], repeats: int, warmup: int) -> SectionResult:
+def _rgb_run(frames: list, rec: Path, change: dict[str, bool], repeats: int, warmup: int) -> SectionResult:
     import numpy as np
 
     from perception.config import PerceptionConfig
@@ -131,7 +131,7 @@ def _rgb_run(frames: list, change: dict[str, bool], repeats: int, warmup: int) -
     cfg = PerceptionConfig()
     cfg = cfg.model_copy(update={"object": cfg.object.model_copy(update=change)})
     # The robot cue runs on live cameras only; here it is on, with the gripper parked away from the hand.
-    observer = RGBObserver(cfg, robot_in_view=True)
+    observer = RGBObserver(cfg, recording=rec, robot_in_view=True)  # rec/background/<camera>.png: the plates
     T_base_tcp = np.eye(4)
     T_base_tcp[:3, 3] = [0.5, -0.3, 0.4]
     observer.set_robot_pose(T_base_tcp)
