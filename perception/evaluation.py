@@ -153,8 +153,8 @@ def _frames(recording: Path, max_frames: int | None):  # noqa: ANN202 - a genera
             c.close()
 
 
-def _frame_row(frame: StereoFrame, obs: Any, gt: dict[str, NDArray[np.bool_]], ref: NDArray[np.float64] | None,
-               heights: bool) -> dict[str, Any]:
+def _frame_row(frame: StereoFrame, obs: Any, details: Sequence[Any], gt: dict[str, NDArray[np.bool_]],
+               ref: NDArray[np.float64] | None, heights: bool) -> dict[str, Any]:
     row: dict[str, Any] = {"frame": frame.index}
     for v in obs.views:
         row[f"{v.camera}_hand"] = int(v.hand_box is not None)
@@ -166,7 +166,8 @@ def _frame_row(frame: StereoFrame, obs: Any, gt: dict[str, NDArray[np.bool_]], r
     rep = [e for e in obs.reprojection_px if math.isfinite(e)]
     row["reprojection_px"] = round(max(rep), 3) if rep else None
     row["wrist_source"] = obs.wrist_source
-    wr = [v.T_base_wrist[:3, 3] for v in obs.views if v.T_base_wrist is not None]
+    # The views' own PnP wrists, also those the observer dropped for disagreeing with the triangulation.
+    wr = [d.wrist_pnp[:3, 3] for d in details if d.wrist_pnp is not None]
     row["wrist_spread_m"] = round(max(float(np.linalg.norm(a - b)) for a in wr for b in wr), 4) if len(wr) >= 2 else None
     dis = [v.wrist_disagreement_m for v in obs.views if v.wrist_disagreement_m is not None]
     row["wrist_disagreement_m"] = round(max(dis), 4) if dis else None
@@ -209,7 +210,7 @@ def evaluate(cfg: Any, recording: str | Path, reference: str | Path | None = Non
             t0 = time.perf_counter()
             obs = observer.observe(frame)
             times.append(time.perf_counter() - t0)
-            result.rows.append(_frame_row(frame, obs, gt, ref.get(frame.index), heights))
+            result.rows.append(_frame_row(frame, obs, observer.details, gt, ref.get(frame.index), heights))
     finally:
         observer.close()
     result.summary = summarise(result.rows, info.names, times, bool(ref), bool(mask_index))
