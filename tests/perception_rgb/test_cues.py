@@ -65,3 +65,24 @@ def test_the_stereo_choice_takes_the_pair_that_is_one_object(stereo):
     cfg = ObjectConfig()
     assert choose_pair(stereo, cands, cfg, 5.0, hand_centre_base=cup + 0.05) == [1, 1]
     assert choose_pair(stereo, cands, ObjectConfig(cue_stereo=False), 5.0) == [0, 0]
+
+
+def test_the_robot_cue_masks_the_gripper_and_keeps_it_out_of_the_candidates(stereo):
+    """The gripper box projected from the tool pose covers the TCP's pixel; a candidate under it is dropped."""
+    from perception.objects.robot_mask import gripper_mask
+
+    calib = stereo[0]
+    T = np.eye(4)
+    T[:3, 3] = [0.6, 0.0, 0.35]
+    mask = gripper_mask(calib, T)
+    u, v = project_base_points(calib, T[:3, 3][None])[0][0]
+    assert mask[int(round(v)), int(round(u))] and 0 < mask.mean() < 0.2
+    behind = T.copy()
+    behind[:3, 3] = calib.T_base_cam[:3, 3] - 0.5 * calib.T_base_cam[:3, 2]  # behind the camera
+    assert not gripper_mask(calib, behind).any()
+
+    img, hand, hand_mask, cup = _hand_with_cup_beside()
+    robot = np.zeros((480, 640), bool)
+    robot[270:330, 240:285] = True  # the gripper over the cup
+    cands = CueObjects(ObjectConfig()).candidates(img, hand, hand_mask, ViewCues(robot_mask=robot))
+    assert not cands or np.linalg.norm(np.asarray(cands[0].centroid_px) - cup) > 15.0
