@@ -145,7 +145,6 @@ def write_footage(out: Path, frames: int = 40, seed: int = 0, empty_frames: int 
     cut = load_cutout(real)
     out.mkdir(parents=True, exist_ok=True)
     traj = trajectory(frames, empty_frames)
-    reference = []
     cams = []
     for v, (calib, bg) in enumerate(zip(calibs, backgrounds)):
         for sub in (calib.name, f"masks/{calib.name}", f"hand_masks/{calib.name}", "background"):

@@ -102,11 +102,11 @@ def _footage_frames(n: int, out: Path) -> list:
     """The composite handover footage (benchmarks/footage.py: the real choc hand-held glass in the
     real lode_bottle stereo pair, 1280x720, with its background plates), read into memory."""
     from benchmarks.footage import REAL, write_footage
-    from perception.evaluation import _frames
+    from perception.evaluation import recording_frames
 
     if not (REAL / "lode_bottle").is_dir():
         raise SystemExit(f"error: the rgb section needs the real data in {REAL}")
-    return list(_frames(write_footage(out, frames=n, empty_frames=0), None))
+    return list(recording_frames(write_footage(out, frames=n, empty_frames=0), None))
 
 
 def bench_rgb(repeats: int, warmup: int) -> dict[str, SectionResult]:

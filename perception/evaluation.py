@@ -132,7 +132,8 @@ class EvalResult:
     out_dir: Path | None = None
 
 
-def _frames(recording: Path, max_frames: int | None):  # noqa: ANN202 - a generator of StereoFrame
+def recording_frames(recording: Path, max_frames: int | None):  # noqa: ANN202 - a generator of StereoFrame
+    """The stereo frames of a recording folder in lockstep (every frame, as fast as read)."""
     from perception.cameras.base import EndOfStream
     from perception.cameras.recording import make_recording_cameras
 
@@ -204,7 +205,7 @@ def evaluate(cfg: Any, recording: str | Path, reference: str | Path | None = Non
     result = EvalResult()
     times: list[float] = []
     try:
-        for frame in _frames(rec, max_frames):
+        for frame in recording_frames(rec, max_frames):
             gt = {n: read_mask(files[frame.index], calib_by_name[n]) for n, files in mask_index.items()
                   if frame.index in files}
             t0 = time.perf_counter()
