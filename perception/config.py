@@ -20,6 +20,9 @@ class CameraConfig(Section):
     calibration: str = ""
     # Hand search region [x0, y0, x1, y1] in pixels (where people hand over); empty: the whole frame.
     roi: list[float] = Field(default_factory=list)
+    # Background plate: an image of the empty cell from this camera (`handover record --background`);
+    # empty: <recording>/background/<name>.png when a recording has one, else no plate.
+    background: str = ""
 
     @model_validator(mode="after")
     def _roi(self) -> "CameraConfig":
@@ -87,19 +90,62 @@ class HandConfig(Section):
     # ... and this many tiles of tile_px squares per frame, round robin (0: no tiles).
     tiles_per_frame: int = Field(default=1, ge=0, le=32)
     tile_px: int = Field(default=400, ge=96, le=2160)
+    # A hand one view sees and another does not is searched in the other along its epipolar line
+    # (depths epipolar_depth_m from the seeing camera), in this many crops per frame, round robin.
+    epipolar_crops_per_frame: int = Field(default=3, ge=0, le=32)
+    epipolar_depth_m: list[float] = Field(default_factory=lambda: [0.3, 3.0], min_length=2, max_length=2)
+
+    @model_validator(mode="after")
+    def _depths(self) -> "HandConfig":
+        near, far = self.epipolar_depth_m
+        if not 0.05 <= near < far <= 20.0:
+            raise ValueError(f"epipolar_depth_m must be [near, far] with 0.05 <= near < far <= 20 m, "
+                             f"got {list(self.epipolar_depth_m)}")
+        return self
     # Silhouette widths as fractions of the palm length (wrist to middle knuckle) in the image.
     finger_width_ratio: float = Field(default=0.22, gt=0, le=1)
     thumb_width_ratio: float = Field(default=0.26, gt=0, le=1)
     palm_margin_ratio: float = Field(default=0.05, ge=0, le=0.5)
     # Landmarks reprojecting worse than this are left out of the two-view wrist refinement.
     max_landmark_reprojection_px: float = Field(default=12.0, gt=0, le=200)
+    # A view whose own (PnP) wrist lies farther than this from the triangulated one is reported in
+    # observations.jsonl (wrist_disagreement) and not used.
+    max_wrist_disagreement_m: float = Field(default=0.10, gt=0, le=5.0)
 
 
 class ObjectConfig(Section):
-    # grabcut: no weights (GrabCut seeded from where the hand holds); fastsam: FastSAM through
+    # cues: no weights, candidates all round the hand chosen by the cell's cues (perception/objects/cues.py);
+    # grabcut: no weights, GrabCut seeded beyond the fingertips; fastsam: FastSAM through
     # ultralytics with a weights file; doh100: the 100DOH hand-object detector (its checkpoint
     # faster_rcnn_1_8_132028.pth) gives the held object's box, segmented inside.
-    type: Literal["grabcut", "fastsam", "doh100"] = "grabcut"
+    type: Literal["cues", "grabcut", "fastsam", "doh100"] = "cues"
+    # The cues of type cues (each can be switched off; the README's ablation measures them): candidates
+    # in a ring all round the hand (off: a disc beyond the fingertips), the person (selfie
+    # segmentation), the background plate, the robot (its gripper projected from the measured pose,
+    # live cameras only), the stereo choice of the pair, the mask tracked from frame to frame.
+    cue_ring: bool = True
+    cue_grabcut: bool = False  # GrabCut refines the seeds (measured worse on the composite footage: README)
+    cue_skin: bool = True  # the hand as the skin-coloured pixels round the silhouette (its own chroma)
+    cue_person: bool = True
+    cue_background: bool = True
+    cue_robot: bool = True
+    cue_stereo: bool = True
+    cue_tracking: bool = True
+    person_every_frames: int = Field(default=2, ge=1, le=30)  # selfie segmentation per view every n frames
+    person_min_prob: float = Field(default=0.15, ge=0, lt=1)  # below: the room, never the object
+    # 8-bit difference from the plate that is a change (22 missed a glass in front of the white wall; README)
+    background_diff: float = Field(default=12.0, gt=0, le=255)
+    track_frames: int = Field(default=10, ge=0, le=300)  # a lost object's position is kept this many frames
+    max_candidates: int = Field(default=4, ge=1, le=16)  # per view
+    # A held container's equivalent diameter (m); candidates outside are penalised in the stereo choice.
+    object_size_m: list[float] = Field(default_factory=lambda: [0.025, 0.22], min_length=2, max_length=2)
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "ObjectConfig":
+        lo, hi = self.object_size_m
+        if not 0 < lo < hi <= 2.0:
+            raise ValueError(f"object_size_m must be [min, max] with 0 < min < max <= 2 m, got {list(self.object_size_m)}")
+        return self
     weights: str = ""  # fastsam / doh100 checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
     # The object is searched in the hand's box grown by this factor (it is held, so it is near).

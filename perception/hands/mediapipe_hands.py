@@ -94,6 +94,14 @@ class MediaPipeHands(HandDetector):
             if det is not None:
                 self._follow(det, w, h)
                 return det
+            # A small hand is often lost by the video-mode tracker for one frame: look again in the
+            # same crop in image mode before giving the frame up (one extra call on a miss only).
+            for region in self._retry_regions(w, h):
+                det = self._run(self._searcher, image, region)
+                if det is not None:
+                    self._tracker_reset()
+                    self._follow(det, w, h)
+                    return det
             self._lost += 1
             if self._lost <= self.cfg.track_frames and self.last is not None:
                 self._tracker_reset()
@@ -108,6 +116,26 @@ class MediaPipeHands(HandDetector):
                 self._follow(det, w, h)
                 return det
         return None
+
+    def detect_in(self, image: NDArray[np.uint8], regions: list[Region]) -> HandDetection | None:
+        """Search only these regions (image mode); a hand found there is tracked from now on.
+
+        The observer passes crops along the epipolar line of a hand another view sees: a small hand
+        the tiles miss is found in the first frames."""
+        h, w = image.shape[:2]
+        for region in regions:
+            det = self._run(self._searcher, image, region)
+            if det is not None:
+                self._tracker_reset()
+                self._crop = None
+                self._follow(det, w, h)
+                return det
+        return None
+
+    def _retry_regions(self, w: int, h: int) -> list[Region]:
+        if self._crop is None:
+            return []
+        return [self._crop]
 
     def _search_regions(self, w: int, h: int) -> list[Region]:
         regions: list[Region] = []
