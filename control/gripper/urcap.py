@@ -1,7 +1,9 @@
 """Robotiq 2F-85 through the Robotiq Grippers URCap's socket (TCP port 63352 on the robot).
 
-Protocol (one line each way): ``SET VAR v [VAR v ...]\\n`` is answered ``ack``; ``GET VAR\\n`` is
-answered ``VAR value``. Registers: ACT (activate), GTO (go to), ATR (automatic release), POS, SPE,
+Protocol: a request is one line, ``SET VAR v [VAR v ...]\\n`` or ``GET VAR\\n``; the URCap answers
+each with one reply and no line end: the three bytes ``ack``, or ``VAR value`` (public clients
+check ``data == b'ack'`` on one ``recv``). Replies are parsed by that content, so a server that
+does end them with ``\\n`` works too. Registers: ACT (activate), GTO (go to), ATR (automatic release), POS, SPE,
 FOR (0-255, POS 0 = open), STA (0 reset, 1 activating, 3 active), PRE (echo of the requested
 position), OBJ (0 moving, 1 stopped on an object while opening, 2 while closing, 3 at the target
 with no object), FLT (fault code).
@@ -10,6 +12,7 @@ with no object), FLT (fault code).
 from __future__ import annotations
 
 import logging
+import re
 import socket
 import threading
 import time
@@ -26,6 +29,24 @@ STA_RESET = 0
 STA_ACTIVE = 3
 OBJ_MOVING = 0
 OBJ_ON_OBJECT = (1, 2)
+# After a reply that looks complete but has no line end, how long to wait for more of it. The URCap
+# writes each reply in one send, so on its link the rest would already be there.
+REPLY_SETTLE_S = 0.002
+
+_PARTIAL, _SETTLE, _COMPLETE = "partial", "settle", "complete"
+_GET_REPLY = re.compile(rb"[A-Z]{3} -?\d+")
+_GET_PREFIX = re.compile(rb"[A-Z]{0,3}|[A-Z]{3} -?")
+
+
+def _reply_state(buf: bytes, register: str | None) -> str:
+    """Whether ``buf`` (no line end in it) is a whole reply, may be one, or needs more bytes."""
+    if register is None:  # a SET: ``ack``, three bytes
+        if buf == b"ack":
+            return _COMPLETE
+        return _PARTIAL if b"ack".startswith(buf) else _SETTLE
+    if _GET_REPLY.fullmatch(buf):
+        return _SETTLE
+    return _PARTIAL if _GET_PREFIX.fullmatch(buf) else _SETTLE
 
 # FLT codes of the 2F-85 manual (major faults 0x05-0x0F) -> what to do about them.
 FAULTS: dict[int, str] = {
@@ -73,26 +94,59 @@ class RobotiqURCapGripper(Gripper):
             self._buf = b""
         return self._sock
 
-    def _command(self, line: str) -> str:
-        """Send one line, return the reply line. Raises ``HardwareError`` on time-out or a closed link."""
+    def _command(self, line: str, register: str | None = None) -> str:
+        """Send one request, return its reply (``register``: the one a GET reads; None for a SET).
+
+        Blocks up to ``gripper.connect_timeout_s``. Raises ``HardwareError`` on a time-out or a
+        closed link (and drops the socket, so the next call reconnects).
+        """
         with self._lock:
             sock = self._connect()
             try:
-                sock.settimeout(self.cfg.connect_timeout_s)
                 sock.sendall(line.encode() + b"\n")
-                while b"\n" not in self._buf:
-                    chunk = sock.recv(256)
-                    if not chunk:
-                        raise ConnectionError("connection closed by the URCap")
-                    self._buf += chunk
+                return self._read_reply(sock, register)
             except OSError as exc:  # socket.timeout and ConnectionError are OSErrors
                 self._drop()
                 raise HardwareError(
                     f"The Robotiq URCap at {self.cfg.host}:{self.cfg.port} did not answer {line.split()[0:2]} ({exc}): "
                     "check that the gripper is connected and the URCap is running, then retry."
                 ) from exc
-            reply, self._buf = self._buf.split(b"\n", 1)
-            return reply.decode(errors="replace").strip()
+
+    def _read_reply(self, sock: socket.socket, register: str | None) -> str:
+        """One reply, by what the protocol sends rather than by a line end.
+
+        The URCap answers every request with one reply and no line end (``ack``; ``VAR value``);
+        other servers end it with ``\\n``. A line end, when one comes, ends the reply; otherwise
+        ``ack`` is complete as it stands, and a ``VAR value`` (or anything else) once no more bytes
+        follow within ``REPLY_SETTLE_S`` (the URCap writes a reply in one send). A line end that
+        trails a reply already taken is skipped before the next one.
+        """
+        deadline = time.monotonic() + self.cfg.connect_timeout_s  # socket time, not the injected clock
+        while True:
+            self._buf = self._buf.lstrip(b"\r\n\t ")
+            if b"\n" in self._buf:
+                reply, self._buf = self._buf.split(b"\n", 1)
+                return reply.decode(errors="replace").strip()
+            state = _reply_state(self._buf, register)
+            if state == _COMPLETE:
+                reply, self._buf = self._buf, b""
+                return reply.decode(errors="replace")
+            # A complete-looking GET reply may still grow (more digits, a line end); wait briefly.
+            settle = state != _PARTIAL
+            timeout_s = REPLY_SETTLE_S if settle else deadline - time.monotonic()
+            if timeout_s <= 0:
+                raise socket.timeout("timed out")
+            sock.settimeout(timeout_s)
+            try:
+                chunk = sock.recv(256)
+            except socket.timeout:
+                if not settle:
+                    raise
+                reply, self._buf = self._buf, b""
+                return reply.decode(errors="replace").strip()
+            if not chunk:
+                raise ConnectionError("connection closed by the URCap")
+            self._buf += chunk
 
     def _set(self, **registers: int) -> None:
         line = "SET " + " ".join(f"{k} {int(v)}" for k, v in registers.items())
@@ -101,7 +155,7 @@ class RobotiqURCapGripper(Gripper):
             raise HardwareError(f"The Robotiq URCap refused {line!r} (reply {reply!r}): reactivate the gripper and retry.")
 
     def _get(self, register: str) -> int:
-        reply = self._command(f"GET {register}")
+        reply = self._command(f"GET {register}", register)
         parts = reply.split()
         if len(parts) != 2 or parts[0] != register or not parts[1].lstrip("-").isdigit():
             raise HardwareError(f"The Robotiq URCap answered {reply!r} to GET {register}: check gripper.port points at the URCap socket.")

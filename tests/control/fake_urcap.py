@@ -1,7 +1,9 @@
 """A loopback stand-in for the Robotiq URCap socket (127.0.0.1, ephemeral port), for tests only.
 
-It keeps to the URCap protocol (``SET VAR v ...`` -> ``ack``, ``GET VAR`` -> ``VAR value``) and
-simulates the 2F-85's registers in real time: activation delay, finger travel, an object that
+It answers as the Robotiq Grippers URCap does, byte for byte: a request is one line; a ``SET VAR v
+...`` is answered with the three bytes ``ack`` and a ``GET VAR`` with ``VAR value``, with no line
+end (public clients of port 63352 check ``data == b'ack'`` on one ``recv``). ``line_end=b"\\n"``
+is the variant of a server that ends its replies. It simulates the 2F-85's registers in real time: activation delay, finger travel, an object that
 stops the fingers while closing, a fault code, and a gripper that never finishes.
 """
 
@@ -10,6 +12,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 
@@ -23,6 +26,11 @@ class FakeGripperBehaviour:
     stuck: bool = False  # fingers never arrive (OBJ stays 0)
     never_activates: bool = False  # STA stays 1
     start_active: bool = False
+    # Appended to every reply: the real URCap sends none; b"\n" is the line-ended variant.
+    line_end: bytes = b""
+    # Asked when a closing move starts: the register position where an object stops the fingers,
+    # or None when there is nothing between them (overrides object_pos when given).
+    object_pos_probe: Callable[[], int | None] | None = None
 
 
 class FakeURCap:
@@ -37,6 +45,8 @@ class FakeURCap:
         self._lock = threading.Lock()
         self._act_t: float | None = None
         self._move: tuple[float, int, int] | None = None  # (t0, start pos, requested pos)
+        self._object_pos: int | None = self.b.object_pos
+        self._conn: socket.socket | None = None
         self._srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._srv.bind(("127.0.0.1", 0))
@@ -54,6 +64,17 @@ class FakeURCap:
             pass
         self._srv.close()
         self._thread.join(2.0)
+
+    def kill(self) -> None:
+        """The URCap dies mid-run: the open connection is cut and nothing listens any more."""
+        self._stop.set()
+        conn = self._conn
+        if conn is not None:
+            try:
+                conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        self.close()
 
     def __enter__(self) -> "FakeURCap":
         return self
@@ -81,8 +102,8 @@ class FakeURCap:
                 return
             travelled = int((now - t0) / self.b.stroke_s * 255)
             stop, obj = goal, 3
-            if goal > start and self.b.object_pos is not None and start < self.b.object_pos < goal:
-                stop, obj = self.b.object_pos, 2
+            if goal > start and self._object_pos is not None and start < self._object_pos < goal:
+                stop, obj = self._object_pos, 2
             if goal >= start:
                 pos = min(start + travelled, stop)
             else:
@@ -117,7 +138,10 @@ class FakeURCap:
                     else:
                         if self.b.fault_on_move:
                             self.reg["FLT"] = self.b.fault_on_move
-                        self._move = (time.monotonic(), self.reg["POS"], pairs.get("POS", self.reg["POS"]))
+                        goal = pairs.get("POS", self.reg["POS"])
+                        if self.b.object_pos_probe is not None and goal > self.reg["POS"]:
+                            self._object_pos = self.b.object_pos_probe()
+                        self._move = (time.monotonic(), self.reg["POS"], goal)
                         self.reg["OBJ"] = 0
                 return "ack"
             return "?"
@@ -128,6 +152,7 @@ class FakeURCap:
                 conn, _ = self._srv.accept()
             except OSError:
                 return
+            self._conn = conn
             with conn:
                 buf = b""
                 while not self._stop.is_set():
@@ -141,6 +166,6 @@ class FakeURCap:
                     while b"\n" in buf:
                         raw, buf = buf.split(b"\n", 1)
                         try:
-                            conn.sendall((self._handle(raw.decode().strip()) + "\n").encode())
+                            conn.sendall(self._handle(raw.decode().strip()).encode() + self.b.line_end)
                         except OSError:
                             break

@@ -16,6 +16,16 @@ from control.gripper.urcap import RobotiqURCapGripper
 from tests.control.fake_urcap import FakeGripperBehaviour, FakeURCap
 
 
+@pytest.fixture(params=[b"", b"\n"], ids=["urcap-bytes", "line-ended"])
+def line_end(request: pytest.FixtureRequest) -> bytes:
+    """Every URCap test runs against the real bytes (no line end) and a server that ends replies."""
+    return bytes(request.param)
+
+
+def fake(line_end: bytes, **behaviour: object) -> FakeURCap:
+    return FakeURCap(FakeGripperBehaviour(line_end=line_end, **behaviour))  # type: ignore[arg-type]
+
+
 def _cfg(port: int, **kw: object) -> GripperConfig:
     base = dict(type="robotiq_urcap", host="127.0.0.1", port=port, timeout_s=1.0, activate_timeout_s=0.5, connect_timeout_s=0.5, poll_interval_s=0.005)
     base.update(kw)
@@ -31,8 +41,8 @@ def test_width_mapping_round_trip() -> None:
         assert width_from_pos(pos_from_width(w, cfg), cfg) == pytest.approx(w, abs=cfg.stroke_m / 225)
 
 
-def test_activation_resets_then_activates() -> None:
-    with FakeURCap() as srv:
+def test_activation_resets_then_activates(line_end: bytes) -> None:
+    with fake(line_end) as srv:
         g = RobotiqURCapGripper(_cfg(srv.port))
         g.activate()
         assert srv.reg["STA"] == 3
@@ -42,16 +52,16 @@ def test_activation_resets_then_activates() -> None:
         g.close()
 
 
-def test_activation_skipped_when_already_active() -> None:
-    with FakeURCap(FakeGripperBehaviour(start_active=True)) as srv:
+def test_activation_skipped_when_already_active(line_end: bytes) -> None:
+    with fake(line_end, start_active=True) as srv:
         g = make_gripper(_cfg(srv.port))
         g.activate()
         assert not any(line.startswith("SET") for line in srv.lines)  # a reset would drop a held object
         g.close()
 
 
-def test_grasp_detects_object_and_open_reports_none() -> None:
-    with FakeURCap(FakeGripperBehaviour(object_pos=120)) as srv:
+def test_grasp_detects_object_and_open_reports_none(line_end: bytes) -> None:
+    with fake(line_end, object_pos=120) as srv:
         cfg = _cfg(srv.port)
         g = RobotiqURCapGripper(cfg)
         g.activate()
@@ -66,8 +76,8 @@ def test_grasp_detects_object_and_open_reports_none() -> None:
         g.close()
 
 
-def test_grasp_without_object_closes_fully() -> None:
-    with FakeURCap() as srv:
+def test_grasp_without_object_closes_fully(line_end: bytes) -> None:
+    with fake(line_end) as srv:
         g = RobotiqURCapGripper(_cfg(srv.port))
         g.activate()
         res = g.grasp()
@@ -76,8 +86,8 @@ def test_grasp_without_object_closes_fully() -> None:
         g.close()
 
 
-def test_slow_echo_and_slow_fingers_are_waited_for() -> None:
-    with FakeURCap(FakeGripperBehaviour(echo_delay_s=0.1, stroke_s=0.3)) as srv:
+def test_slow_echo_and_slow_fingers_are_waited_for(line_end: bytes) -> None:
+    with fake(line_end, echo_delay_s=0.1, stroke_s=0.3) as srv:
         g = RobotiqURCapGripper(_cfg(srv.port))
         g.activate()
         t0 = time.monotonic()
@@ -87,8 +97,8 @@ def test_slow_echo_and_slow_fingers_are_waited_for() -> None:
         g.close()
 
 
-def test_fault_is_a_clear_error() -> None:
-    with FakeURCap(FakeGripperBehaviour(fault_on_move=14)) as srv:
+def test_fault_is_a_clear_error(line_end: bytes) -> None:
+    with fake(line_end, fault_on_move=14) as srv:
         g = RobotiqURCapGripper(_cfg(srv.port))
         g.activate()
         with pytest.raises(HardwareError, match="fault 14: overcurrent"):
@@ -96,8 +106,8 @@ def test_fault_is_a_clear_error() -> None:
         g.close()
 
 
-def test_move_time_out() -> None:
-    with FakeURCap(FakeGripperBehaviour(stuck=True)) as srv:
+def test_move_time_out(line_end: bytes) -> None:
+    with fake(line_end, stuck=True) as srv:
         g = RobotiqURCapGripper(_cfg(srv.port, timeout_s=0.2))
         g.activate()
         t0 = time.monotonic()
@@ -107,11 +117,33 @@ def test_move_time_out() -> None:
         g.close()
 
 
-def test_activation_time_out() -> None:
-    with FakeURCap(FakeGripperBehaviour(never_activates=True)) as srv:
+def test_activation_time_out(line_end: bytes) -> None:
+    with fake(line_end, never_activates=True) as srv:
         g = RobotiqURCapGripper(_cfg(srv.port, activate_timeout_s=0.2))
         with pytest.raises(HardwareError, match="did not finish activating"):
             g.activate()
+        g.close()
+
+
+def test_the_fake_sends_exactly_the_urcap_bytes() -> None:
+    """What a real URCap sends: ``ack`` and ``VAR value``, nothing more, so a client that waits
+    for a line end hangs on the first SET."""
+    with FakeURCap() as srv, socket.create_connection(("127.0.0.1", srv.port), timeout=1.0) as s:
+        s.sendall(b"SET ACT 1\n")
+        assert s.recv(1024) == b"ack"
+        s.sendall(b"GET ACT\n")
+        assert s.recv(1024) == b"ACT 1"
+
+
+def test_a_link_cut_mid_run_is_a_hardware_error_naming_the_gripper(line_end: bytes) -> None:
+    with fake(line_end) as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port))
+        g.activate()
+        srv.kill()
+        with pytest.raises(HardwareError, match="Robotiq"):
+            g.width_m()
+        with pytest.raises(HardwareError, match="Cannot reach the Robotiq gripper"):
+            g.width_m()  # the next call tries to reconnect, and says so
         g.close()
 
 
