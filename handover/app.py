@@ -136,6 +136,8 @@ class Runtime:
         self._shutting_down = False
         self._pending: list[asyncio.Task[None]] = []  # strong references to fire-and-forget tasks
         self._camera_error: BaseException | None = None
+        # A component failure that ends the run (the perception worker's); raised once the arm holds.
+        self._fault: BaseException | None = None
         self._frame_queue: asyncio.Queue[CameraFrame | EndOfStreamMarker] = asyncio.Queue(maxsize=64)
 
     # ---------------------------------------------------------------- lifecycle
@@ -179,7 +181,8 @@ class Runtime:
             self._camera_threads.append(th)
         self._worker = PerceptionWorker(cell.perceiver, self.frames, self.targets,
                                         lambda: cell.arm.state().T_base_tcp, clock=self.clock,
-                                        on_result=self._on_result if self.frame_hooks else None)
+                                        on_result=self._on_result if self.frame_hooks else None,
+                                        on_error=lambda exc: loop.call_soon_threadsafe(self._worker_failed, exc))
         self._worker.start()
 
     def _on_result(self, frame: StereoFrame, target: HandoverTarget) -> None:
@@ -189,6 +192,12 @@ class Runtime:
                 hook(frame, target, state)
             except Exception:  # an overlay must never stop perception
                 log.exception("frame hook failed")
+
+    def _worker_failed(self, exc: BaseException) -> None:
+        """The perception worker died (on the event loop, at once): stop the trial now."""
+        if self._fault is None:
+            self._fault = _as_fault(exc)
+            self.request_stop(str(self._fault))
 
     def _enqueue(self, frame: CameraFrame) -> None:
         try:
@@ -232,9 +241,12 @@ class Runtime:
                         await asyncio.sleep(LOSSLESS_POLL_S)
 
     async def _fault_watch(self) -> None:
-        while True:
+        """Ends when a component failed (the worker's callback sets ``_fault`` at once; this poll
+        is the backstop). The caller raises ``_fault``."""
+        while self._fault is None:
             if self._worker is not None and self._worker.error is not None:
-                raise RuntimeError(f"the perception chain failed: {self._worker.error}") from self._worker.error
+                self._worker_failed(self._worker.error)
+                break
             await asyncio.sleep(FAULT_POLL_S)
 
     async def _shutdown(self) -> None:
@@ -337,18 +349,26 @@ class Runtime:
         done, _ = await asyncio.wait({trial, stopper, fault_watch}, return_when=asyncio.FIRST_COMPLETED)
         stopper.cancel()
         if trial not in done:
-            trial.cancel()
+            # The arm holds before anything else (the trial's own cancellation holds it too).
             self.cell.arm.hold()
+            trial.cancel()
             try:
                 await trial
             except (asyncio.CancelledError, Exception):
                 pass
-            if fault_watch in done:
-                fault_watch.result()  # re-raises the component's failure
             self.records.event("trial_interrupted", trial=index, state=task.state, reason=self._stop_reason)
-            self.records.add_trial(TrialRecord(trial=index, outcome="aborted",
-                                               failure=f"interrupted: {self._stop_reason}",
-                                               phases_s=task.outcome.phases_s, seed=self.cfg.run.seed))
+            fault = self._fault
+            self.records.add_trial(TrialRecord(
+                trial=index, object=setup.object if setup else "", filled=bool(setup and setup.filled),
+                location=setup.location if setup else None, style=setup.style if setup else "",
+                seed=setup.seed if setup else self.cfg.run.seed + index,
+                outcome="failed" if fault is not None else "aborted",
+                failure=str(fault) if fault is not None else f"interrupted: {self._stop_reason}",
+                scores=score_trial(grasped=task.outcome.grasped, delivered=False, t_s=None, d_mm=None,
+                                   filled=bool(setup and setup.filled)).as_dict(),
+                phases_s=task.outcome.phases_s, grasp_attempts=task.outcome.grasp_attempts))
+            if fault is not None:
+                raise fault  # a device fault: exit 3 (HardwareError), or a bug with its traceback
             return None
         try:
             outcome = trial.result()
@@ -388,6 +408,16 @@ class Runtime:
             hand_contacts=m.hand_contacts, min_hand_clearance_m=m.min_hand_clearance_m, phases_s=out.phases_s,
             grasp_attempts=out.grasp_attempts,
         )
+
+
+def _as_fault(exc: BaseException) -> BaseException:
+    """A perception-worker failure as the run's error: a device fault stays one (exit 3: the
+    scripted chain reads the gripper, a camera may drop); anything else is a bug in the chain."""
+    if isinstance(exc, (HardwareError, InputError)):
+        return exc
+    err = RuntimeError(f"the perception chain failed: {exc}")
+    err.__cause__ = exc
+    return err
 
 
 def run_handover(cfg: HandoverConfig, out_dir: Path, *, command: str, video_path: Path | None = None,

@@ -21,6 +21,14 @@ from handover.types import HandoverTarget, Mat4, StereoFrame
 log = logging.getLogger(__name__)
 
 
+def _expected(exc: BaseException) -> bool:
+    """A device fault (the gripper the scripted chain reads, a camera) is not a bug: no traceback."""
+    from control.errors import HardwareError
+    from handover.errors import InputError
+
+    return isinstance(exc, (HardwareError, InputError))
+
+
 class Perceiver(ABC):
     """Turns a stereo frame into a handover target (or an invalid target that says why)."""
 
@@ -37,14 +45,17 @@ class PerceptionWorker:
 
     Exceptions inside the chain end the worker with ``error`` set; the owner reports it.
     ``on_result(frame, target)`` runs on this thread after each result is published (overlays,
-    video); it must be quick and must not raise.
+    video); it must be quick and must not raise. ``on_error(exc)`` runs on this thread when the
+    chain raises, so the owner can stop at once instead of finding out at its next poll.
     """
 
     def __init__(self, perceiver: Perceiver, frames: Latest[StereoFrame], targets: Latest[HandoverTarget],
                  tcp_pose: Callable[[], Mat4], *, clock: Callable[[], float] = time.monotonic,
-                 on_result: Callable[[StereoFrame, HandoverTarget], None] | None = None) -> None:
+                 on_result: Callable[[StereoFrame, HandoverTarget], None] | None = None,
+                 on_error: Callable[[BaseException], None] | None = None) -> None:
         self.perceiver = perceiver
         self._on_result = on_result
+        self._on_error = on_error
         self._frames = frames
         self._targets = targets
         self._tcp_pose = tcp_pose
@@ -81,7 +92,9 @@ class PerceptionWorker:
                     self._on_result(item.value, target)
         except Exception as exc:  # reported by the owner; perception must not die silently
             self.error = exc
-            log.exception("the perception worker stopped")
+            log.error("the perception worker stopped: %s", exc, exc_info=not _expected(exc))
+            if self._on_error is not None:
+                self._on_error(exc)
 
     def stats(self) -> dict[str, float]:
         lat = np.asarray(self.latencies_s[-10000:]) * 1000.0

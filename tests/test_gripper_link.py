@@ -62,3 +62,49 @@ def test_a_whole_scripted_handover_against_the_urcap(tmp_path: Path, line_end: b
                       if '"gripper_result"' in x]
     grasps = [e for e in gripper_events if e["command"] == "grasp"]
     assert grasps and grasps[-1]["object"] is True  # the URCap reported the object (OBJ 2)
+
+
+def test_losing_the_gripper_link_mid_trial_is_a_hardware_fault(tmp_path: Path) -> None:
+    """The URCap dies while the arm approaches: the arm is stopped first, the run raises the
+    gripper's HardwareError (exit 3), the trial is recorded as failed with that reason, and the
+    state machine stops at once rather than going on without perception."""
+    srv, holder = start_fake(b"")
+    cfg = scripted_urcap_config(srv.port)
+    cell = build_cell(cfg, clock=time.monotonic)
+    holder[:] = [cfg, cell.scene]
+    records = RunRecords(tmp_path, cfg, command="test")
+    rt = Runtime(cfg, cell, records)
+    order: list[str] = []
+    arm_close = cell.arm.close
+    cell.arm.close = lambda: (order.append("arm"), arm_close())  # type: ignore[method-assign]
+    killed: list[float] = []
+
+    def kill_when_approaching() -> None:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            task = rt._task
+            if task is not None and task.state == "approaching":
+                srv.kill()
+                killed.append(records._clock() - records._t0)
+                return
+            time.sleep(0.01)
+
+    threading.Thread(target=kill_when_approaching, daemon=True).start()
+    with pytest.raises(HardwareError, match="Robotiq"):
+        asyncio.run(rt.run())
+    records.close()
+    srv.close()
+    assert killed, "the trial never reached approaching"
+    assert order and order[0] == "arm"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(summary["trials"]) == 1
+    trial = summary["trials"][0]
+    assert trial["outcome"] == "failed" and "Robotiq" in trial["failure"]
+    assert "Robotiq" in summary["stopped_by"]
+    events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    stop = next(e for e in events if e["kind"] == "stop_requested")
+    assert "Robotiq" in stop["reason"]
+    # At once: no state-machine transition after the fault was seen, and the arm stopped soon after.
+    assert not [e for e in events if e["kind"] == "transition" and e["t_s"] > stop["t_s"]]
+    arm_stopped = next(e for e in events if e["kind"] == "arm_stopped")
+    assert arm_stopped["t_s"] - killed[0] < 1.0

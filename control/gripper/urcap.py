@@ -108,7 +108,7 @@ class RobotiqURCapGripper(Gripper):
             except OSError as exc:  # socket.timeout and ConnectionError are OSErrors
                 self._drop()
                 raise HardwareError(
-                    f"The Robotiq URCap at {self.cfg.host}:{self.cfg.port} did not answer {line.split()[0:2]} ({exc}): "
+                    f"The Robotiq URCap at {self.cfg.host}:{self.cfg.port} did not answer {' '.join(line.split()[:2])} ({exc}): "
                     "check that the gripper is connected and the URCap is running, then retry."
                 ) from exc
 
