@@ -130,12 +130,40 @@ def _views_sample(cfg: ModelConfig, views: list[tuple[NDArray, NDArray, NDArray,
 
 # -- ObMan -------------------------------------------------------------------------------------------
 
+# What an ObMan meta or MANO faces file may name: numpy arrays, dtypes and scalars (under numpy 1's
+# and numpy 2's module names), the byte decoder protocol-2 pickles of arrays use, and a few
+# builtin value types (also under Python 2's module name). Plain
+# containers, numbers and strings need no name. Anything else (a reduce that runs a function: write
+# a file, start a process) is refused before it runs.
+_PICKLE_ALLOWED: frozenset[tuple[str, str]] = frozenset(
+    [(mod, name) for mod in ("numpy.core.multiarray", "numpy._core.multiarray") for name in ("_reconstruct", "scalar")]
+    + [(mod, "_frombuffer") for mod in ("numpy.core.numeric", "numpy._core.numeric")]
+    + [("numpy", "ndarray"), ("numpy", "dtype"), ("_codecs", "encode")]
+    + [(mod, name) for mod in ("builtins", "__builtin__") for name in ("set", "frozenset", "complex", "slice")]
+)
+
+
+class _DataUnpickler(pickle.Unpickler):
+    """Admits only numpy arrays and plain containers: a data file never runs code."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _PICKLE_ALLOWED:
+            raise pickle.UnpicklingError(f"{module}.{name} is not allowed in a data file")
+        return super().find_class(module, name)
+
+
 def _load_pickle(path: Path) -> Any:
+    """Load an ObMan pickle (numpy arrays and containers only). Raises ``InputError``."""
     try:
         with path.open("rb") as f:
-            return pickle.load(f, encoding="latin1")  # ObMan's files are Python 2 pickles
+            return _DataUnpickler(f, encoding="latin1").load()  # ObMan's files are Python 2 pickles
     except FileNotFoundError:
         raise InputError(f"{path} does not exist") from None
+    except pickle.UnpicklingError as exc:
+        if "not allowed in a data file" in str(exc):
+            raise InputError(f"{path} is refused: it names {str(exc).split(' is not allowed')[0]}, and a data file "
+                             "may hold only numpy arrays and plain containers (a pickle that names code runs it)") from None
+        raise InputError(f"{path} is not a readable pickle ({exc.__class__.__name__})") from None
     except Exception as exc:  # noqa: BLE001 - any unreadable pickle is a corrupt dataset
         raise InputError(f"{path} is not a readable pickle ({exc.__class__.__name__})") from None
 

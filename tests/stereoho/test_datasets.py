@@ -127,6 +127,38 @@ def test_obman_bad_paths(obman_root: Path, tmp_path: Path, tiny_cfg) -> None:
         ObManDataset(obman_root, tiny_cfg, shapenet_root=tmp_path)[0]
 
 
+class _WritesAFile:
+    """A hostile meta file: unpickling it calls Path.write_text."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = target
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        return (Path.write_text, (self.target, "written by a data file"))
+
+
+def test_a_hostile_obman_meta_never_runs(obman_root: Path, tmp_path: Path, tiny_cfg) -> None:
+    victim = tmp_path / "pwned.txt"
+    for sub in ("rgb", "segm", "meta"):
+        (obman_root / "test" / sub).mkdir(parents=True, exist_ok=True)
+    meta = obman_root / "test" / "meta" / "00000000.pkl"
+    with meta.open("wb") as f:
+        pickle.dump({"coords_3d": _WritesAFile(victim)}, f, protocol=2)
+    ds = ObManDataset(obman_root, tiny_cfg, split="test")
+    with pytest.raises(InputError, match=r"refused: it names .*getattr.*only numpy arrays"):
+        ds.meta(0)
+    assert not victim.exists()
+    # Protocols 2 to 5 of a real meta (numpy arrays, a scalar, strings) still load.
+    good = {"coords_3d": np.ones((21, 3)), "side": "right", "obj_scale": np.float32(0.05), "ids": [1, (2, 3)]}
+    for protocol in (2, 3, 4, 5):
+        with meta.open("wb") as f:
+            pickle.dump(good, f, protocol=protocol)
+        from perception.stereoho.datasets import _load_pickle
+
+        loaded = _load_pickle(meta)
+        assert np.array_equal(loaded["coords_3d"], good["coords_3d"]) and loaded["obj_scale"] == np.float32(0.05)
+
+
 @pytest.fixture(scope="module")
 def dexycb_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("dexycb")
