@@ -25,7 +25,7 @@ import numpy as np
 from control.errors import HardwareError
 from control.interface import Arm, Gripper
 from handover.config import HandoverConfig
-from handover.errors import ExitCode, InputError, NotAvailableError
+from handover.errors import ExitCode, InputError, NotAvailableError, exit_code_for
 from handover.fsm import HandoverTask, TrialOutcome
 from handover.latest import Latest
 from handover.records import RunRecords, TrialRecord
@@ -280,11 +280,13 @@ class Runtime:
     async def run(self) -> ExitCode:
         """Run the configured trials. Returns the exit code; re-raises bugs after stopping the arm."""
         loop = asyncio.get_running_loop()
+        previous: dict[int, Any] = {}
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
+                previous[sig] = signal.getsignal(sig)
                 loop.add_signal_handler(sig, self.request_stop, f"signal {signal.Signals(sig).name}")
-            except (NotImplementedError, RuntimeError):  # not the main thread (tests)
-                pass
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread (tests)
+                previous.pop(sig, None)
         helpers: list[asyncio.Task[None]] = []
         code = ExitCode.OK
         try:
@@ -296,8 +298,6 @@ class Runtime:
                     break
                 result = await self._run_one(i, helpers[1])
                 if result is None:
-                    ended = self._stop_reason.endswith("end of stream")
-                    code = ExitCode.OK if ended and self.end_of_stream_ok else ExitCode.TASK_FAILED
                     break
                 outcome, record = result
                 if outcome.final_state == "stopped":
@@ -307,11 +307,19 @@ class Runtime:
                 # "dropped", and the exit code must agree with what the summary prints.
                 if record.outcome != "delivered":
                     code = ExitCode.TASK_FAILED
+            if self._stop.is_set() and not (self._stop_reason.endswith("end of stream") and self.end_of_stream_ok):
+                # Interrupted (a signal, a stop request) or a source ended early: never a success,
+                # whether it came during a trial or before the first one started.
+                code = ExitCode.TASK_FAILED
             if self._camera_error is not None:
                 err = self._camera_error
                 # A bad recording (undecodable frame) is bad input (exit 2); anything else from a
                 # camera is the device (exit 3).
                 raise err if isinstance(err, (HardwareError, InputError)) else HardwareError(str(err))
+        except BaseException as exc:
+            if not self._stop_reason:  # a fault in start-up or a trial: say why in stopped_by
+                self._stop_reason = str(exc) or exc.__class__.__name__
+            raise
         finally:
             for t in helpers:
                 t.cancel()
@@ -319,7 +327,9 @@ class Runtime:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
                     loop.remove_signal_handler(sig)
-                except (NotImplementedError, RuntimeError):
+                    if sig in previous:  # asyncio leaves the default; put the caller's back
+                        signal.signal(sig, previous[sig])
+                except (NotImplementedError, RuntimeError, ValueError):
                     pass
             self.records.extra["cameras"] = {"stereo_frames": self.sync.paired, "unmatched_frames": self.sync.unmatched,
                                              "frames_per_camera": {t.camera.name: t.frames for t in self._camera_threads}}
@@ -425,26 +435,47 @@ def run_handover(cfg: HandoverConfig, out_dir: Path, *, command: str, video_path
     """Build the cell, run it on a fresh event loop, always write the records. Blocks for the run."""
     clock = time.monotonic
     records = RunRecords(out_dir, cfg, command=command, clock_s=clock)
-    cell: Cell | None = None
+    cells: list[Cell] = []
     try:
-        cell = build_cell(cfg, clock=clock)
-        runtime = Runtime(cfg, cell, records, clock=clock, lossless=dry_run, end_of_stream_ok=dry_run)
-        if dry_run:
-            from handover.dryrun import DryRunOutputs
-
-            DryRunOutputs(runtime, out_dir, overlay_fps=min(v.fps for v in cfg.cameras.views))
-        if video_path is not None:
-            from handover.video import attach_video
-
-            attach_video(runtime, video_path)
-        if viz:
-            attach_live_view(runtime, save=viz_save)
-        code = asyncio.run(runtime.run())
-        return code, records
+        return _run_cell(cfg, records, out_dir, clock=clock, video_path=video_path, dry_run=dry_run, viz=viz,
+                         viz_save=viz_save, cell_out=lambda c: cells.append(c))
+    except KeyboardInterrupt as exc:  # a signal before or after the runtime's own handlers
+        reason = str(exc) or "signal SIGINT"
+        records.event("stop_requested", reason=reason)
+        records.extra["stopped_by"] = records.extra.get("stopped_by") or reason
+        raise
+    except Exception as exc:
+        if exit_code_for(exc) is not None:  # the sentence the terminal gets goes into the records too
+            records.fail(str(exc))
+        else:
+            records.fail(f"internal error: {exc.__class__.__name__}: {exc}")
+        raise
     finally:
-        if cell is not None and "on_close" in cell.extra:
-            cell.extra["on_close"]()
+        for cell in cells:
+            if "on_close" in cell.extra:
+                cell.extra["on_close"]()
         records.close()
+
+
+def _run_cell(cfg: HandoverConfig, records: RunRecords, out_dir: Path, *, clock: Callable[[], float],
+              video_path: Path | None, dry_run: bool, viz: bool, viz_save: str | None,
+              cell_out: Callable[[Cell], None]) -> tuple[ExitCode, RunRecords]:
+    """Build the cell and run it on a fresh event loop. Blocks for the run."""
+    cell = build_cell(cfg, clock=clock)
+    cell_out(cell)
+    runtime = Runtime(cfg, cell, records, clock=clock, lossless=dry_run, end_of_stream_ok=dry_run)
+    if dry_run:
+        from handover.dryrun import DryRunOutputs
+
+        DryRunOutputs(runtime, out_dir, overlay_fps=min(v.fps for v in cfg.cameras.views))
+    if video_path is not None:
+        from handover.video import attach_video
+
+        attach_video(runtime, video_path)
+    if viz:
+        attach_live_view(runtime, save=viz_save)
+    code = asyncio.run(runtime.run())
+    return code, records
 
 
 def attach_live_view(runtime: Runtime, *, save: str | None = None) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -78,6 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=cmd_doctor)
 
+    p = sub.add_parser("report", help="write report.md (and summary.json, rebuilt from events.jsonl when the run "
+                                      "was killed before it finished its records) for a run folder")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.set_defaults(func=cmd_report)
+
     p = sub.add_parser("fsm", help="the handover state machine")
     p.add_argument("--diagram", action="store_true", help="print it as a Mermaid state diagram")
     p.set_defaults(func=cmd_fsm)
@@ -121,6 +127,11 @@ def _run_folder(args: argparse.Namespace, cfg: HandoverConfig) -> Path:
     from handover.records import default_run_dir
 
     out_dir = Path(args.out) if args.out else default_run_dir(cfg.run.out_dir)
+    if args.out and out_dir.is_dir() and any(out_dir.iterdir()):
+        # Two runs in one folder would mix their events and observations under one summary.
+        held = ", ".join(sorted(p.name for p in out_dir.iterdir())[:4])
+        raise InputError(f"--out {out_dir} is not empty (it holds {held}{', ...' if len(list(out_dir.iterdir())) > 4 else ''}): "
+                         "refusing to mix two runs in one folder; give a new or empty folder")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -154,9 +165,21 @@ def _simulated_run(cfg: HandoverConfig, out_dir: Path, command: str, title: str,
     from handover.report import write_plots, write_report
 
     handler = add_file_log(out_dir / "run.log")
-    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or command)
+    try:
+        records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or command)
+    except BaseException:
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+        raise
     try:
         code = body(records)
+    except KeyboardInterrupt as exc:
+        records.event("stop_requested", reason=str(exc) or "signal SIGINT")
+        records.extra["stopped_by"] = records.extra.get("stopped_by") or str(exc) or "signal SIGINT"
+        raise
+    except Exception as exc:
+        records.fail(str(exc) if exit_code_for(exc) is not None else f"internal error: {exc.__class__.__name__}: {exc}")
+        raise
     finally:
         records.close()
         logging.getLogger().removeHandler(handler)
@@ -234,6 +257,30 @@ def cmd_doctor(args: argparse.Namespace) -> ExitCode:
     return ExitCode.OK if all(r.ok for r in rows) else ExitCode.HARDWARE
 
 
+def cmd_report(args: argparse.Namespace) -> ExitCode:
+    from handover.rebuild import read_events, rebuild_summary
+    from handover.report import write_plots, write_report
+
+    run_dir = Path(args.run_dir)
+    events = read_events(run_dir)
+    finished = any(e["kind"] == "run_finished" for e in events)
+    try:
+        json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+        whole = finished
+    except (OSError, ValueError):
+        whole = False
+    if whole:
+        print(f"summary.json is whole (the run finished its records); kept")
+    else:
+        rebuild_summary(run_dir)
+        print(f"summary.json rebuilt from events.jsonl ({'the run finished' if finished else 'the run did not finish its records'})")
+    write_plots(run_dir)
+    report = write_report(run_dir, title="Handover report")
+    _print_summary(run_dir)
+    print(f"report: {report}")
+    return ExitCode.OK
+
+
 def cmd_fsm(args: argparse.Namespace) -> ExitCode:
     from handover.fsm import STATES, TRANSITIONS, mermaid_diagram
 
@@ -246,14 +293,29 @@ def cmd_fsm(args: argparse.Namespace) -> ExitCode:
     return ExitCode.OK
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM before (or after) the runtime's own handlers: the run is interrupted."""
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise Interrupted(f"signal {signal.Signals(signum).name}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    # From the first instant, SIGINT and SIGTERM interrupt (exit 1, records flushed) rather than
+    # kill: the runtime replaces these handlers while it runs and puts them back after.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, _interrupt)
+        except ValueError:  # not the main thread (an embedding program): keep its handlers
+            break
     setup_logging()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except KeyboardInterrupt:
-        print("handover: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"handover: interrupted ({exc or 'signal SIGINT'})", file=sys.stderr)
         return int(ExitCode.TASK_FAILED)
     except Exception as exc:
         code = exit_code_for(exc)

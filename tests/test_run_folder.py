@@ -1,0 +1,145 @@
+"""Run folders on every path: interrupted runs exit 1 with a valid summary, a killed run's summary
+is rebuilt from its events, two runs never share a folder, and a failed run says why in it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from handover.errors import ExitCode, InputError
+from handover.records import RunRecords
+from tests.test_runtime import make_runtime
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTED = ["--set", "cameras.type=scripted", "--set", "perception.type=scripted"]
+
+
+def handover(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "handover", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def popen(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "handover", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def events(out: Path) -> list[dict]:
+    return [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+
+
+def test_a_stop_before_the_first_trial_is_exit_1_with_a_summary(tmp_path: Path) -> None:
+    """Today a stop while the devices start ends the loop before any trial and returns 0."""
+    order: list[str] = []
+    rt, arm, records = make_runtime(tmp_path, order)
+    arm.start = lambda: time.sleep(0.5)  # type: ignore[method-assign]  # a robot that takes a while to start
+
+    async def main() -> ExitCode:
+        run = asyncio.create_task(rt.run())
+        await asyncio.sleep(0.1)
+        rt.request_stop("signal SIGTERM")
+        return await run
+
+    code = asyncio.run(main())
+    records.close()
+    assert code == ExitCode.TASK_FAILED
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["trials"] == [] and summary["stopped_by"] == "signal SIGTERM"
+
+
+@pytest.mark.parametrize("when", ["folder", "events", "started"])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_at_any_moment_exits_1_with_a_valid_summary(tmp_path: Path, when: str, sig: int) -> None:
+    """As soon as the run folder exists, as soon as events.jsonl does, and once the trial started."""
+    out = tmp_path / "run"
+    proc = popen("run", "--out", str(out), "--set", "scripted.behaviour=never", *SCRIPTED)
+    deadline = time.monotonic() + 60
+    ready = {"folder": lambda: out.is_dir(), "events": lambda: (out / "events.jsonl").is_file(),
+             "started": lambda: (out / "events.jsonl").is_file() and "trial_started" in (out / "events.jsonl").read_text()}
+    while time.monotonic() < deadline and not ready[when]():
+        time.sleep(0.005)
+    proc.send_signal(sig)
+    _stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 1, stderr[-2000:]
+    assert "Traceback" not in stderr and "interrupted" in stderr
+    if (out / "events.jsonl").is_file():  # the run folder got as far as its records: they are whole
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["schema"] == 1 and isinstance(summary["trials"], list)
+        assert signal.Signals(sig).name in summary["stopped_by"]
+        assert all(t["outcome"] == "aborted" for t in summary["trials"])
+
+
+def test_report_rebuilds_summary_and_report_after_a_sigkill(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = popen("run", "--out", str(out), "--trials", "3", *SCRIPTED, "--set", "scripted.delay_s=0.1")
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        text = (out / "events.jsonl").read_text() if (out / "events.jsonl").is_file() else ""
+        if '"trial_record"' in text and text.count('"trial_started"') >= 2:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    (out / "summary.json").unlink(missing_ok=True)  # whatever a kill left, the events are the truth
+    r = handover("report", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "rebuilt from events.jsonl" in r.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    first, second = summary["trials"][:2]
+    assert first["trial"] == 0 and first["outcome"] == "delivered" and first["scores"]["D"] == 1.0
+    assert second["trial"] == 1 and second["outcome"] == "aborted" and "killed" in second["failure"]
+    assert "killed" in summary["stopped_by"] and summary["aggregate"]["trials"] == len(summary["trials"])
+    assert "# Handover report" in (out / "report.md").read_text()
+
+
+def test_report_on_a_folder_without_events_is_exit_2(tmp_path: Path) -> None:
+    r = handover("report", str(tmp_path))
+    assert r.returncode == 2 and "no events.jsonl" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_run_folder_is_never_reused(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    first = handover("run", "--out", str(out), *SCRIPTED, "--set", "scripted.delay_s=0.1")
+    assert first.returncode == 0, first.stderr[-2000:]
+    before = (out / "events.jsonl").read_text()
+    again = handover("run", "--out", str(out), *SCRIPTED)
+    assert again.returncode == 2 and "is not empty" in again.stderr and "Traceback" not in again.stderr
+    assert (out / "events.jsonl").read_text() == before  # nothing appended
+    with pytest.raises(InputError, match="already holds a run"):
+        RunRecords(out, __import__("handover.config").config.HandoverConfig(), command="again")
+
+
+def test_a_hardware_error_says_why_in_run_log_events_and_summary(tmp_path: Path) -> None:
+    """An unreachable gripper: the sentence printed goes into all three records."""
+    out = tmp_path / "run"
+    with __import__("socket").socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    r = handover("run", "--out", str(out), *SCRIPTED, "--set", "gripper.type=robotiq_urcap", "--set",
+                 f"gripper.port={port}", "--set", "gripper.connect_timeout_s=0.3")
+    assert r.returncode == 3, r.stderr[-2000:]
+    sentence = r.stderr.strip().splitlines()[-1].removeprefix("handover: ")
+    assert "Cannot reach the Robotiq gripper" in sentence
+    assert sentence in (out / "run.log").read_text()
+    assert [e for e in events(out) if e["kind"] == "run_failed" and e["reason"] == sentence]
+    assert json.loads((out / "summary.json").read_text())["stopped_by"] == sentence
+
+
+def test_a_bad_recording_says_why_in_the_run_folder(tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "recording.yaml").write_text("fps: 30\ncameras: [{name: left, source: nope.mp4}]\n")
+    out = tmp_path / "run"
+    r = handover("run", "--dry-run", "--recording", str(rec), "--out", str(out))
+    assert r.returncode == 2, r.stderr[-2000:]
+    sentence = r.stderr.strip().splitlines()[-1].removeprefix("handover: ")
+    assert sentence in (out / "run.log").read_text()
+    assert json.loads((out / "summary.json").read_text())["stopped_by"] == sentence
