@@ -62,6 +62,7 @@ cameras:
   frame_timeout_s: 2.0           # no frame for this long: hardware fault (s)
   recording: ''                  # recording folder or file, for cameras.type recording (path)
   playback_speed: 1.0            # recording playback speed (x real time; dry runs ignore it)
+  strict_recording: false        # a recording's bad frame ends the run (exit 2) instead of being skipped (bool)
   record_format: mp4             # what `handover record` writes: mp4 | png | realsense
   reconnect_attempts: 5          # a RealSense that drops off USB is re-opened this often (count)
   reconnect_wait_s: 1.0          # between re-open attempts (s)

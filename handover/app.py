@@ -45,9 +45,16 @@ LOSSLESS_POLL_S = 0.002
 
 @dataclass(frozen=True)
 class EndOfStreamMarker:
-    """Queued after a recording's last frame in lossless runs."""
+    """Queued after a recording's last frame in lossless runs (``error``: it ended on a bad frame)."""
 
     camera: str
+    error: BaseException | None = None
+
+
+def camera_reason(name: str, error: BaseException | str) -> str:
+    """``camera NAME: what``, without saying the camera twice when the message already does."""
+    text = str(error)
+    return text if text.startswith(f"camera {name}") else f"camera {name}: {text}"
 
 
 @dataclass
@@ -210,15 +217,18 @@ class Runtime:
     def _camera_ended(self, name: str, error: BaseException | None) -> None:
         if self._shutting_down:
             return
-        if error is not None and self._camera_error is None:
+        if self._stop.is_set():
+            return
+        if self.lossless:
+            # Drain first: the sync loop stops the run once every frame before this one is processed
+            # (a bad frame of a strict dry run keeps every frame before it).
+            marker = EndOfStreamMarker(name, error)
+            self._pending.append(asyncio.get_running_loop().create_task(self._frame_queue.put(marker)))
+        elif error is not None and self._camera_error is None:
             self._camera_error = error
-            self.request_stop(f"camera {name}: {error}")
-        elif error is None and not self._stop.is_set():
-            if self.lossless:
-                # Drain first: the sync loop stops the run once every frame before this is processed.
-                self._pending.append(asyncio.get_running_loop().create_task(self._frame_queue.put(EndOfStreamMarker(name))))
-            else:
-                self.request_stop(f"camera {name}: end of stream")
+            self.request_stop(camera_reason(name, error))
+        elif error is None:
+            self.request_stop(f"camera {name}: end of stream")
 
     async def _sync_loop(self) -> None:
         ended: set[str] = set()
@@ -226,11 +236,15 @@ class Runtime:
             frame = await self._frame_queue.get()
             if isinstance(frame, EndOfStreamMarker):
                 ended.add(frame.camera)
-                if len(ended) == len(self.cell.cameras):
+                if frame.error is not None or len(ended) == len(self.cell.cameras):
                     worker = self._worker
                     while worker is not None and worker.processed < worker.taken_count and worker.error is None:
                         await asyncio.sleep(LOSSLESS_POLL_S)
-                    self.request_stop(f"camera {frame.camera}: end of stream")
+                    if frame.error is not None and self._camera_error is None:
+                        self._camera_error = frame.error
+                        self.request_stop(camera_reason(frame.camera, frame.error))
+                    else:
+                        self.request_stop(f"camera {frame.camera}: end of stream")
                 continue
             stereo = self.sync.push(frame)
             if stereo is not None:

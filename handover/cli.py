@@ -38,8 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.add_argument("--dry-run", action="store_true", help="replay a recording; the robot is the kinematic simulator")
     p.add_argument("--recording", metavar="PATH", help="recording folder or RealSense file for --dry-run")
+    p.add_argument("--strict", action="store_true", help="a recording frame that cannot be decoded ends the run "
+                                                          "(exit 2) instead of being skipped with a warning")
     p.add_argument("--trials", type=int, metavar="N", help="number of handovers (default: run.trials)")
-    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<UTC time>/)")
+    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<UTC time>/, never a folder already used)")
     p.add_argument("--viz", action="store_true", help="stream images, masks, clouds, grasps and the arm to the rerun "
                                                        "viewer (the optional extra: pip install -e '.[viz]')")
     p.add_argument("--viz-save", metavar="FILE.rrd", help="write the live view to an .rrd file to open later")
@@ -107,6 +109,8 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
         from handover.dryrun import dry_run_config
 
         cfg = dry_run_config(cfg, args.recording)
+    if args.strict:
+        cfg = cfg.model_copy(update={"cameras": cfg.cameras.model_copy(update={"strict_recording": True})})
     if args.trials is not None:
         if args.trials < 1:
             raise ConfigError(f"--trials {args.trials}: must be at least 1")

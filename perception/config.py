@@ -44,6 +44,9 @@ class CamerasConfig(Section):
     recording: str = ""
     # Recordings: 1 plays at the recorded rate (paced to the stamps), 2 twice as fast, 0 as fast as read.
     playback_speed: float = Field(default=1.0, ge=0, le=100)
+    # Recordings: a frame that cannot be decoded (or has the wrong size) is skipped with a warning
+    # naming its file; with strict_recording (`handover run --dry-run --strict`) it ends the run (exit 2).
+    strict_recording: bool = False
     # `handover record`: mp4 (H.264, one file per camera) or png / jpg (a folder of images per camera).
     record_format: Literal["mp4", "png", "jpg"] = "mp4"
     # A RealSense that drops off USB is reconnected: this many attempts, this far apart, then a fault.

@@ -57,7 +57,7 @@ def test_dry_run_with_a_missing_recording_is_exit_2(tmp_path: Path) -> None:
     assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_a_frame_that_cannot_be_decoded_mid_run_is_exit_2_and_keeps_the_records(tmp_path: Path) -> None:
+def test_a_frame_that_cannot_be_decoded_is_skipped_or_with_strict_ends_the_run(tmp_path: Path) -> None:
     calibs = [make_calib("left", np.array([0.0, 0.8, 0.7]), width=320, height=180, f=230.0),
               make_calib("right", np.array([0.0, -0.8, 0.7]), width=320, height=180, f=230.0)]
     cams = [ArrayCamera(c, [scene(320, 180, palm_px=40.0, seed=i)[0] for i in range(6)]) for c in calibs]
@@ -69,7 +69,13 @@ def test_a_frame_that_cannot_be_decoded_mid_run_is_exit_2_and_keeps_the_records(
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "handover", "run", "--dry-run", "--recording", str(rec), "--out",
                         str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"image {frames[3]} cannot be decoded; skipped" in r.stderr
+    assert [json.loads(x)["frame"] for x in (out / "observations.jsonl").read_text().splitlines()] == list(range(5))
+    strict = tmp_path / "strict"
+    r = subprocess.run([sys.executable, "-m", "handover", "run", "--dry-run", "--strict", "--recording", str(rec),
+                        "--out", str(strict)], cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert r.returncode == 2, r.stderr[-2000:]
-    assert "Traceback" not in r.stderr and "cannot be decoded" in r.stderr
-    assert len((out / "observations.jsonl").read_text().splitlines()) >= 1
-    assert (out / "summary.json").is_file()
+    assert "Traceback" not in r.stderr and f"image {frames[3]} cannot be decoded" in r.stderr
+    assert len((strict / "observations.jsonl").read_text().splitlines()) == 3  # every frame before the bad one
+    assert str(frames[3]) in json.loads((strict / "summary.json").read_text())["stopped_by"]

@@ -39,7 +39,8 @@ def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monoto
         if not cfg.recording:
             raise InputError("cameras.type recording needs cameras.recording (a recording folder), or --recording PATH")
         return make_recording_cameras(cfg.recording, [v.name for v in cfg.views], clock=clock,
-                                      speed=cfg.playback_speed)
+                                      speed=cfg.playback_speed, strict=cfg.strict_recording,
+                                      ordered=True)  # the camera threads read the views at once
     raise NotAvailableError(
         f"cameras.type {cfg.type!r} is not available yet in this release (the simulator camera backend "
         f"comes with its issue); use cameras.type: scripted, realsense or recording"

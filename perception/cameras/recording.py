@@ -159,14 +159,23 @@ def _read_timestamps(path: Path, name: str) -> NDArray[np.float64]:
 
 
 # --------------------------------------------------------------------------------------- cameras
-class _FileCamera(Camera):
-    """Shared by the video and image-folder cameras: stamps from the timestamps file or ``i / fps``."""
+class BadFrame(InputError):
+    """One frame of a recording cannot be used (undecodable, wrong size); the rest may be fine."""
 
-    def __init__(self, rec: RecordedCamera, fps: float, timebase: PlaybackTimebase) -> None:
+
+class _FileCamera(Camera):
+    """Shared by the video and image-folder cameras: stamps from the timestamps file or ``i / fps``.
+
+    A bad frame is skipped with a warning naming its file, or with ``strict`` raised (``InputError``).
+    """
+
+    def __init__(self, rec: RecordedCamera, fps: float, timebase: PlaybackTimebase, *, strict: bool = False) -> None:
         super().__init__(rec.calibration)
         self.rec = rec
         self.fps = fps
         self.timebase = timebase
+        self.strict = strict
+        self.skipped = 0
         self._index = 0
         self._stamps: NDArray[np.float64] | None = None
         self._depth_files: list[Path] | None = None
@@ -176,39 +185,62 @@ class _FileCamera(Camera):
             self._stamps = _read_timestamps(self.rec.timestamps, self.name)
         if self.rec.depth is not None:
             self._depth_files = sorted(p for p in self.rec.depth.iterdir() if p.suffix.lower() == ".png")
+        self.timebase.join(self.name)
 
     def _check_size(self, image: NDArray[np.uint8], what: str) -> None:
         c = self.calibration
         if image.shape[:2] != (c.height, c.width):
-            raise InputError(f"camera {self.name}: {what} is {image.shape[1]}x{image.shape[0]} but its calibration "
-                             f"is for {c.width}x{c.height}")
+            raise BadFrame(f"camera {self.name}: {what} is {image.shape[1]}x{image.shape[0]} but its calibration "
+                           f"is for {c.width}x{c.height}")
+
+    def _recorded_s(self, i: int) -> float:
+        if self._stamps is None:
+            return i / self.fps
+        if i >= self._stamps.size:
+            raise InputError(f"camera {self.name}: {self.rec.timestamps} has {self._stamps.size} times but the "
+                             f"source has more frames")
+        return float(self._stamps[i])
+
+    def _my_turn(self) -> None:
+        """Wait until this camera's next frame is the earliest of the recording's (ordered playback)."""
+        if self._stamps is None or self._index < self._stamps.size:
+            self.timebase.turn(self.name, self._recorded_s(self._index))
+
+    def _skip(self, bad: BadFrame) -> None:
+        """Skip the frame at ``_index`` (its stamp too), or raise it when strict."""
+        if self.strict:
+            raise bad
+        log.warning("%s; skipped (frame %d)", bad, self._index)
+        self.skipped += 1
+        self._index += 1
+
+    def _ended(self, what: str) -> EndOfStream:
+        self.timebase.leave(self.name)
+        return EndOfStream(what)
 
     def _frame(self, image_rgb: NDArray[np.uint8]) -> CameraFrame:
         i = self._index
-        if self._stamps is not None:
-            if i >= self._stamps.size:
-                raise InputError(f"camera {self.name}: {self.rec.timestamps} has {self._stamps.size} times but the "
-                                 f"source has more frames")
-            rec_s = float(self._stamps[i])
-        else:
-            rec_s = i / self.fps
+        rec_s = self._recorded_s(i)
         depth = None
         if self._depth_files is not None and i < len(self._depth_files):
             raw = cv2.imread(str(self._depth_files[i]), cv2.IMREAD_UNCHANGED)
             if raw is None or raw.ndim != 2:
-                raise InputError(f"camera {self.name}: depth image {self._depth_files[i]} cannot be decoded")
+                raise BadFrame(f"camera {self.name}: depth image {self._depth_files[i]} cannot be decoded")
             depth = raw.astype(np.float32) * np.float32(0.001)
         t_s = self.timebase.stamp(rec_s)
         self.timebase.wait(t_s)
         self._index += 1
         return CameraFrame(camera=self.name, index=i, t_s=t_s, image=image_rgb, depth_m=depth)
 
+    def close(self) -> None:
+        self.timebase.leave(self.name)
+
 
 class VideoFileCamera(_FileCamera):
     """A video file (MP4 and whatever else OpenCV's FFmpeg decodes), frame by frame."""
 
-    def __init__(self, rec: RecordedCamera, fps: float, timebase: PlaybackTimebase) -> None:
-        super().__init__(rec, fps, timebase)
+    def __init__(self, rec: RecordedCamera, fps: float, timebase: PlaybackTimebase, *, strict: bool = False) -> None:
+        super().__init__(rec, fps, timebase, strict=strict)
         self._cap: Any = None
         self._pending: NDArray[np.uint8] | None = None
         self._count = 0
@@ -222,7 +254,11 @@ class VideoFileCamera(_FileCamera):
         if not ok or bgr is None:
             cap.release()
             raise InputError(f"camera {self.name}: video {path} cannot be decoded")
-        self._check_size(bgr, f"video {path.name}")
+        try:
+            self._check_size(bgr, f"video {path.name}")
+        except BadFrame as exc:  # the whole video, not one frame
+            cap.release()
+            raise InputError(str(exc)) from None
         self._count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self._cap = cap
         self._pending = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
@@ -231,19 +267,30 @@ class VideoFileCamera(_FileCamera):
     def read(self, timeout_s: float) -> CameraFrame:
         if self._cap is None:
             raise InputError(f"camera {self.name}: read before open")
-        if self._pending is not None:
-            image, self._pending = self._pending, None
-            return self._frame(image)
-        ok, bgr = self._cap.read()
-        if not ok or bgr is None:
-            if self._count and self._index < self._count - 1:
-                log.warning("camera %s: video %s stops decoding at frame %d of %d; treating it as its end",
-                            self.name, self.rec.source, self._index, self._count)
-            raise EndOfStream(f"{self.rec.source}: {self._index} frames")
-        self._check_size(bgr, f"frame {self._index} of {self.rec.source.name}")
-        return self._frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        while True:
+            self._my_turn()
+            if self._pending is not None:
+                image, self._pending = self._pending, None
+            else:
+                ok, bgr = self._cap.read()
+                if not ok or bgr is None:
+                    if self._count and self._index < self._count - 1:
+                        log.warning("camera %s: video %s stops decoding at frame %d of %d; treating it as its end",
+                                    self.name, self.rec.source, self._index, self._count)
+                    raise self._ended(f"{self.rec.source}: {self._index} frames")
+                try:
+                    self._check_size(bgr, f"frame {self._index} of {self.rec.source}")
+                except BadFrame as bad:
+                    self._skip(bad)
+                    continue
+                image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            try:
+                return self._frame(image)
+            except BadFrame as bad:
+                self._skip(bad)
 
     def close(self) -> None:
+        super().close()
         if self._cap is not None:
             self._cap.release()
             self._cap = None
@@ -252,8 +299,8 @@ class VideoFileCamera(_FileCamera):
 class ImageFolderCamera(_FileCamera):
     """A folder of images, played in name order."""
 
-    def __init__(self, rec: RecordedCamera, fps: float, timebase: PlaybackTimebase) -> None:
-        super().__init__(rec, fps, timebase)
+    def __init__(self, rec: RecordedCamera, fps: float, timebase: PlaybackTimebase, *, strict: bool = False) -> None:
+        super().__init__(rec, fps, timebase, strict=strict)
         self._files: list[Path] = []
 
     def open(self) -> None:
@@ -261,35 +308,43 @@ class ImageFolderCamera(_FileCamera):
         self._files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
         if not self._files:
             raise InputError(f"camera {self.name}: image folder {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
-        self._load(0)  # the first image must decode and have the calibrated size
+        try:
+            self._load(0)  # the first image must decode and have the calibrated size
+        except BadFrame as exc:
+            raise InputError(str(exc)) from None
         self._open_common()
 
     def _load(self, i: int) -> NDArray[np.uint8]:
         p = self._files[i]
         bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if bgr is None:
-            raise InputError(f"camera {self.name}: image {p} cannot be decoded")
-        self._check_size(bgr, f"image {p.name}")
+            raise BadFrame(f"camera {self.name}: image {p} cannot be decoded")
+        self._check_size(bgr, f"image {p}")
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
     def read(self, timeout_s: float) -> CameraFrame:
         if not self._files:
             raise InputError(f"camera {self.name}: read before open")
-        if self._index >= len(self._files):
-            raise EndOfStream(f"{self.rec.source}: {self._index} frames")
-        return self._frame(self._load(self._index))
-
-    def close(self) -> None:
-        pass
+        while True:
+            if self._index >= len(self._files):
+                raise self._ended(f"{self.rec.source}: {self._index} frames")
+            self._my_turn()
+            try:
+                return self._frame(self._load(self._index))
+            except BadFrame as bad:
+                self._skip(bad)
 
 
 def make_recording_cameras(path: str | Path, names: Sequence[str] | None = None, *,
-                           clock: Callable[[], float] = time.monotonic, speed: float = 1.0) -> list[Camera]:
+                           clock: Callable[[], float] = time.monotonic, speed: float = 1.0,
+                           strict: bool = False, ordered: bool = False) -> list[Camera]:
     """The cameras of a recording folder, sharing one timebase.
 
     ``names``: the configured views; when every one is in the recording those are played in that
     order, otherwise all the recording's cameras are (with a warning). ``speed``: 1 plays at the
-    recorded rate, 0 as fast as frames are read.
+    recorded rate, 0 as fast as frames are read. ``strict``: a bad frame raises ``InputError``
+    instead of being skipped with a warning. ``ordered``: the views hand over their frames in
+    recorded time order (for camera threads reading them at once; not for reading one after the other).
     """
     info = load_recording(path)
     recs = list(info.cameras)
@@ -300,13 +355,13 @@ def make_recording_cameras(path: str | Path, names: Sequence[str] | None = None,
         else:
             log.warning("recording %s has cameras %s, not the configured %s: playing the recording's",
                         info.root, info.names, list(names))
-    timebase = PlaybackTimebase(clock, speed)
+    timebase = PlaybackTimebase(clock, speed, ordered=ordered)
     cams: list[Camera] = []
     for rec in recs:
         if rec.kind == "video":
-            cams.append(VideoFileCamera(rec, info.fps, timebase))
+            cams.append(VideoFileCamera(rec, info.fps, timebase, strict=strict))
         elif rec.kind == "images":
-            cams.append(ImageFolderCamera(rec, info.fps, timebase))
+            cams.append(ImageFolderCamera(rec, info.fps, timebase, strict=strict))
         else:
             from perception.cameras.realsense import RealSensePlaybackCamera
 
