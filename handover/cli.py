@@ -238,7 +238,7 @@ def _print_summary(out_dir: Path) -> None:
 
 
 def cmd_record(args: argparse.Namespace) -> ExitCode:
-    from perception.cameras.recording import record
+    from perception.cameras.recorder import record
 
     cfg = _load(args)
     if args.seconds is not None and args.seconds <= 0:

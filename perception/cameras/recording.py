@@ -24,11 +24,9 @@ stereo sync pairs on, and are paced to it (``cameras.playback_speed``; 0: as fas
 from __future__ import annotations
 
 import logging
-import queue
-import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,16 +35,17 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from control.errors import HardwareError
 from handover.errors import InputError
 from perception.cameras.calibration_file import calibration_from_mapping
-from handover.types import CameraCalibration, CameraFrame, StereoFrame
+from handover.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera, EndOfStream
 from perception.cameras.timebase import PlaybackTimebase
+# The writing half lives in recorder.py; its names stay importable from here.
+from perception.cameras.recorder import (RECORDING_FILE, RecordingWriter, RecordSummary, record,  # noqa: F401
+                                         recording_entry, write_recording_yaml)
 
 log = logging.getLogger(__name__)
 
-RECORDING_FILE = "recording.yaml"
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 REALSENSE_SUFFIXES = (".db3", ".bag")
@@ -367,199 +366,3 @@ def make_recording_cameras(path: str | Path, names: Sequence[str] | None = None,
 
             cams.append(RealSensePlaybackCamera(rec.calibration, rec.source, timebase=timebase))
     return cams
-
-
-# --------------------------------------------------------------------------------------- writing
-def recording_entry(calib: CameraCalibration, source: str, **extra: str) -> dict[str, Any]:
-    entry: dict[str, Any] = {"name": calib.name, "source": source, "K": np.asarray(calib.K).tolist(),
-                             "dist": np.asarray(calib.dist, dtype=np.float64).ravel().tolist(),
-                             "width": int(calib.width), "height": int(calib.height),
-                             "T_base_cam": np.asarray(calib.T_base_cam).tolist()}
-    entry.update({k: v for k, v in extra.items() if v})
-    return entry
-
-
-def write_recording_yaml(root: str | Path, fps: float, entries: list[dict[str, Any]]) -> Path:
-    path = Path(root) / RECORDING_FILE
-    tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.safe_dump({"fps": float(fps), "cameras": entries}, sort_keys=False, default_flow_style=None),
-                   encoding="utf-8")
-    tmp.replace(path)
-    return path
-
-
-class RecordingWriter:
-    """Writes stereo frames into a recording folder as they come.
-
-    ``fmt``: ``mp4`` (H.264, fragmented so that a file cut short by a crash still plays), ``png``
-    or ``jpg`` (a folder of images per camera). ``recording.yaml`` is written at the start, so a
-    recording stopped at any point is readable; each camera's timestamps file is flushed every frame.
-    """
-
-    def __init__(self, out_dir: str | Path, calibrations: Sequence[CameraCalibration], fps: float, *,
-                 fmt: str = "mp4", depth: bool = False) -> None:
-        if fmt not in ("mp4", "png", "jpg"):
-            raise InputError(f"recording format {fmt!r}: use mp4, png or jpg")
-        self.root = Path(out_dir)
-        if (self.root / RECORDING_FILE).exists():
-            raise InputError(f"{self.root} already holds a recording; choose a new --out folder")
-        self.root.mkdir(parents=True, exist_ok=True)
-        self.fmt = fmt
-        self.depth = depth
-        self.calibrations = list(calibrations)
-        self.frames = 0
-        self._t0: float | None = None
-        self._writers: dict[str, Any] = {}
-        self._stamps: dict[str, Any] = {}
-        entries = []
-        for c in self.calibrations:
-            source = f"{c.name}.mp4" if fmt == "mp4" else c.name
-            if fmt != "mp4":
-                (self.root / source).mkdir(exist_ok=True)
-            depth_dir = f"{c.name}_depth" if depth else ""
-            if depth:
-                (self.root / depth_dir).mkdir(exist_ok=True)
-            entries.append(recording_entry(c, source, timestamps=f"{c.name}.timestamps.txt", depth=depth_dir))
-            self._stamps[c.name] = open(self.root / f"{c.name}.timestamps.txt", "w", encoding="utf-8")
-        write_recording_yaml(self.root, fps, entries)
-        self.fps = fps
-
-    def _video(self, name: str) -> Any:
-        w = self._writers.get(name)
-        if w is None:
-            import imageio.v2 as iio
-
-            w = iio.get_writer(str(self.root / f"{name}.mp4"), format="FFMPEG", fps=self.fps, codec="libx264",
-                               quality=8, macro_block_size=2, pixelformat="yuv420p",
-                               output_params=["-movflags", "frag_keyframe+empty_moov"])
-            self._writers[name] = w
-        return w
-
-    def write(self, stereo: StereoFrame) -> None:
-        if self._t0 is None:
-            self._t0 = stereo.t_s
-        for f in stereo.frames:
-            if self.fmt == "mp4":
-                self._video(f.camera).append_data(np.ascontiguousarray(f.image))
-            else:
-                path = self.root / f.camera / f"{self.frames:06d}.{self.fmt}"
-                cv2.imwrite(str(path), cv2.cvtColor(f.image, cv2.COLOR_RGB2BGR))
-            if self.depth and f.depth_m is not None:
-                mm = np.clip(np.nan_to_num(f.depth_m) * 1000.0, 0, 65535).astype(np.uint16)
-                cv2.imwrite(str(self.root / f"{f.camera}_depth" / f"{self.frames:06d}.png"), mm)
-            fh = self._stamps[f.camera]
-            fh.write(f"{f.t_s - self._t0:.6f}\n")
-            fh.flush()
-        self.frames += 1
-
-    def close(self) -> None:
-        for w in self._writers.values():
-            try:
-                w.close()
-            except Exception:
-                log.exception("closing a video writer failed")
-        self._writers.clear()
-        for fh in self._stamps.values():
-            fh.close()
-        self._stamps.clear()
-
-
-@dataclass
-class RecordSummary:
-    out_dir: Path
-    frames: int  # stereo frames written
-    seconds: float
-    unmatched: int  # frames without a partner within the sync tolerance
-    frames_per_camera: dict[str, int] = field(default_factory=dict)
-    stopped_by: str = ""
-
-
-def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, cameras: list[Camera] | None = None, *,
-           stop: threading.Event | None = None, clock: Callable[[], float] = time.monotonic) -> RecordSummary:
-    """Record every configured camera, synchronised, with its calibration into a recording folder.
-
-    ``cfg``: the ``HandoverConfig`` (or its ``CamerasConfig``); ``cameras`` overrides the ones it
-    would build. Runs for ``seconds`` (None: until ``stop`` is set or Ctrl-C), or until a recording
-    source ends. What was written is always closed and readable; a camera fault is re-raised as
-    ``HardwareError`` after that.
-    """
-    from perception.cameras.sync import StereoSync
-    from perception.cameras.thread import CameraThread
-
-    cams_cfg = getattr(cfg, "cameras", cfg)
-    if seconds is not None and seconds <= 0:
-        raise InputError(f"--seconds {seconds}: must be positive")
-    if cameras is None:
-        from perception.cameras.factory import make_cameras
-
-        cameras = make_cameras(cams_cfg, clock=clock)
-    fps = max(v.fps for v in cams_cfg.views) if getattr(cams_cfg, "views", None) else 30.0
-    depth = any(getattr(v, "depth", False) for v in getattr(cams_cfg, "views", []))
-    writer = RecordingWriter(out_dir, [c.calibration for c in cameras], fps,
-                             fmt=getattr(cams_cfg, "record_format", "mp4"), depth=depth)
-    sync = StereoSync([c.calibration for c in cameras], cams_cfg.sync_tolerance_s)
-    frames: queue.Queue[CameraFrame | tuple[str, BaseException | None]] = queue.Queue(maxsize=256)
-    threads: list[CameraThread] = []
-    opened: list[Camera] = []
-    stop = stop or threading.Event()
-    summary = RecordSummary(Path(out_dir), 0, 0.0, 0)
-    error: BaseException | None = None
-    t_start = clock()
-    try:
-        for cam in cameras:
-            cam.open()
-            opened.append(cam)
-        for cam in cameras:
-            th = CameraThread(cam, frames.put, timeout_s=cams_cfg.frame_timeout_s,
-                              on_end=lambda name, err: frames.put((name, err)))
-            th.start()
-            threads.append(th)
-        t_start = clock()
-        log.info("recording %d cameras into %s%s", len(cameras), out_dir,
-                 f" for {seconds:.1f} s" if seconds else " until Ctrl-C")
-        ended: set[str] = set()
-        first_end: float | None = None
-        while not stop.is_set():
-            if seconds is not None and clock() - t_start >= seconds:
-                summary.stopped_by = "duration"
-                break
-            try:
-                item = frames.get(timeout=0.05)
-            except queue.Empty:
-                # After a camera ended (or failed), the frames already queued are still written.
-                if first_end is not None and (len(ended) == len(cameras) or time.monotonic() - first_end > 0.5
-                                              or error is not None):
-                    break
-                continue
-            if isinstance(item, tuple):
-                name, err = item
-                ended.add(name)
-                if not summary.stopped_by or err is not None:
-                    summary.stopped_by = f"camera {name}: {err}" if err else f"camera {name}: end of stream"
-                error = error or err
-                first_end = first_end or time.monotonic()
-                continue
-            stereo = sync.push(item)
-            if stereo is not None:
-                writer.write(stereo)
-        else:
-            summary.stopped_by = summary.stopped_by or "stopped"
-    except KeyboardInterrupt:
-        summary.stopped_by = "interrupted (Ctrl-C)"
-    finally:
-        for th in threads:
-            th.stop()
-        for cam in opened:
-            cam.close()
-        writer.close()
-        summary.frames = writer.frames
-        summary.seconds = clock() - t_start
-        summary.unmatched = sync.unmatched
-        summary.frames_per_camera = {th.camera.name: th.frames for th in threads}
-    log.info("recorded %d stereo frames in %.1f s into %s (%d unmatched)", summary.frames, summary.seconds,
-             out_dir, summary.unmatched)
-    if error is not None:
-        if isinstance(error, (HardwareError, InputError)):
-            raise error
-        raise HardwareError(f"recording stopped after {summary.frames} frames: {error}") from error
-    return summary
