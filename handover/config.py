@@ -203,6 +203,16 @@ def _format_error(err: Mapping[str, Any], origin: str, data: Mapping[str, Any]) 
     return f"{origin}: {msg}"
 
 
+def _error_origin(loc: list[str], override_paths: list[list[str]], origin: str) -> str:
+    """``--set KEY`` when a command-line override made the error at ``loc`` (it set that key, a
+    section holding it, or a key below an unknown one), else the config file."""
+    for path in override_paths:
+        n = min(len(path), len(loc))
+        if loc and path[:n] == loc[:n]:
+            return f"--set {'.'.join(path)}"
+    return origin
+
+
 def _allowed_keys(dotted: str) -> list[str]:
     model: Any = HandoverConfig
     for part in [p for p in dotted.split(".") if p]:
@@ -220,7 +230,11 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
     if not cfg_path.is_file():
         raise ConfigError(f"config file {origin} does not exist")
     try:
-        data = yaml.safe_load(cfg_path.read_text(encoding="utf-8")) or {}
+        data = yaml.safe_load(cfg_path.read_text(encoding="utf-8"))
+        if data is None:  # empty, or comments only: say so rather than run defaults silently
+            log.warning("config file %s is empty: every key takes its built-in default (config/lab.yaml lists them "
+                        "all)", origin)
+            data = {}
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {origin} cannot be read: {exc}") from None
     except yaml.YAMLError as exc:
@@ -236,15 +250,14 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
     try:
         cfg = HandoverConfig.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors()
-        first = errors[0]
-        loc = ".".join(str(p) for p in first.get("loc", ()))
-        from_cli = any(o.split("=", 1)[0].strip() == loc for o in overrides)
-        where = f"--set {loc}" if from_cli else origin
-        message = _format_error(first, where, data)
-        if len(errors) > 1:
-            message += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
-        raise ConfigError(message) from None
+        override_paths = [parse_override(o)[0] for o in overrides]
+        messages = []
+        for err in exc.errors():
+            loc = [str(p) for p in err.get("loc", ()) if p != "__root__"]
+            messages.append(_format_error(err, _error_origin(loc, override_paths, origin), data))
+        if len(messages) == 1:
+            raise ConfigError(messages[0]) from None
+        raise ConfigError(f"{len(messages)} config problems: " + "; ".join(messages)) from None
     log.debug("loaded config %s with %d overrides", origin, len(overrides))
     return cfg
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+from pathlib import Path
 
 from control.errors import HardwareError
 from handover.config import ConfigError
@@ -23,6 +24,16 @@ class NotAvailableError(InputError):
     """A capability that a later release brings; says so plainly (exit code 2)."""
 
 
+def missing_file_reason(path: str | Path) -> str | None:
+    """Why ``path`` is not a readable file ("is a folder, not a file", "does not exist"), or None."""
+    p = Path(path)
+    if p.is_file():
+        return None
+    if p.is_dir():
+        return "is a folder, not a file"
+    return "does not exist"
+
+
 def exit_code_for(exc: BaseException) -> ExitCode | None:
     """The exit code of an expected failure, or None for a bug (which keeps its traceback)."""
     if isinstance(exc, (ConfigError, InputError)):
@@ -32,4 +43,4 @@ def exit_code_for(exc: BaseException) -> ExitCode | None:
     return None
 
 
-__all__ = ["ConfigError", "ExitCode", "HardwareError", "InputError", "NotAvailableError", "exit_code_for"]
+__all__ = ["ConfigError", "ExitCode", "HardwareError", "InputError", "NotAvailableError", "exit_code_for", "missing_file_reason"]

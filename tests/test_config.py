@@ -119,3 +119,31 @@ def test_lab_yaml_lists_every_key_with_a_comment() -> None:
         stripped = line.strip()
         if stripped and not stripped.startswith("#") and not stripped.startswith("- ") and not stripped.endswith(":"):
             assert "#" in line, f"uncommented key in lab.yaml: {line!r}"
+
+
+def test_every_problem_is_named_at_once_with_its_own_origin(tmp_path: Path) -> None:
+    p = write(tmp_path, {"robot": {"servo_gain": 5000}, "task": {"standoff_m": 9}})
+    with pytest.raises(ConfigError) as err:
+        load_config(p, ["gripper.port=0"])
+    text = str(err.value)
+    assert text.startswith("3 config problems: ") and "more problem" not in text
+    assert f"{p}: robot.servo_gain = 5000: input should be less than or equal to 2000" in text
+    assert f"{p}: task.standoff_m = 9: input should be less than or equal to 0.5" in text
+    assert "--set gripper.port: gripper.port = 0: input should be greater than or equal to 1" in text
+
+
+def test_a_bad_set_key_is_never_blamed_on_the_file() -> None:
+    with pytest.raises(ConfigError, match=r"^--set nosuch\.key: unknown key 'nosuch'") as err:
+        load_config(None, ["nosuch.key=1"])
+    assert "default.yaml" not in str(err.value)
+
+
+def test_an_empty_config_file_says_it_runs_the_built_in_defaults(tmp_path: Path,
+                                                                 caplog: pytest.LogCaptureFixture) -> None:
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("# nothing yet\n")
+    with caplog.at_level("WARNING"):
+        cfg = load_config(empty)
+    assert cfg == HandoverConfig()
+    assert any(f"config file {empty} is empty" in r.getMessage() and "built-in default" in r.getMessage()
+               for r in caplog.records)

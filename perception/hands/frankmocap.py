@@ -7,12 +7,11 @@ and sets ``perception.hand.type: frankmocap`` with ``perception.hand.weights``.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError, NotAvailableError
+from handover.errors import InputError, NotAvailableError, missing_file_reason
 from perception.config import HandConfig
 from perception.hands.base import HandDetection, HandDetector
 
@@ -23,8 +22,8 @@ class FrankMocapHands(HandDetector):
             raise NotAvailableError("perception.hand.type frankmocap is not available: configure perception.hand.weights "
                                     "with FrankMocap's hand checkpoint (and install its code); or use "
                                     "perception.hand.type: mediapipe")
-        if not Path(cfg.weights).is_file():
-            raise InputError(f"perception.hand.weights: {cfg.weights} does not exist")
+        if (why := missing_file_reason(cfg.weights)) is not None:
+            raise InputError(f"perception.hand.weights: {cfg.weights} {why}")
         raise NotAvailableError("perception.hand.type frankmocap: FrankMocap's code is not part of this release; "
                                 "implement perception.hands.frankmocap.FrankMocapHands.detect to plug it in")
 

@@ -8,12 +8,11 @@ Not shipped: the detector needs its Faster R-CNN code and weights. A lab that ha
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError, NotAvailableError
+from handover.errors import InputError, NotAvailableError, missing_file_reason
 from handover.types import Box, Mask
 from perception.config import ObjectConfig
 from perception.hands.base import HandDetection
@@ -28,8 +27,8 @@ class Doh100Detector(ObjectSegmenter):
             raise NotAvailableError("perception.object.type doh100 is not available: configure "
                                     "perception.object.weights with the 100DOH detector's checkpoint (and install its "
                                     "code); or use perception.object.type: grabcut")
-        if not Path(cfg.weights).is_file():
-            raise InputError(f"perception.object.weights: {cfg.weights} does not exist")
+        if (why := missing_file_reason(cfg.weights)) is not None:
+            raise InputError(f"perception.object.weights: {cfg.weights} {why}")
         raise NotAvailableError("perception.object.type doh100: the 100DOH detector's code is not part of this "
                                 "release; implement perception.objects.doh100.Doh100Detector.detect to plug it in")
 

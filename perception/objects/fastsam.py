@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError, NotAvailableError
+from handover.errors import InputError, NotAvailableError, missing_file_reason
 from handover.types import Mask
 from perception.config import ObjectConfig
 from perception.hands.base import HandDetection
@@ -24,8 +24,8 @@ def _load_fastsam(cfg: ObjectConfig) -> Any:
         raise NotAvailableError("perception.object.type fastsam needs perception.object.weights (a FastSAM-s.pt or "
                                 "FastSAM-x.pt file); or use perception.object.type: grabcut, which needs no weights")
     path = Path(cfg.weights)
-    if not path.is_file():
-        raise InputError(f"perception.object.weights: {path} does not exist (nothing is downloaded; copy the "
+    if (why := missing_file_reason(path)) is not None:
+        raise InputError(f"perception.object.weights: {path} {why} (nothing is downloaded; copy the "
                          f"FastSAM checkpoint there)")
     try:
         from ultralytics import FastSAM

@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from handover.errors import InputError
+from handover.errors import InputError, missing_file_reason
 from perception.stereoho.model import ARCHITECTURE_KEYS, ModelConfig
 
 logger = logging.getLogger(__name__)
@@ -66,12 +66,17 @@ def read_checkpoint(path: str | Path, *, kind: str | tuple[str, ...], key: str =
             "(train one with `python -m perception.stereoho train-encoder`)"
         )
     p = Path(path)
-    if not p.is_file():
-        raise CheckpointError(f"{key}: StereoHO checkpoint {str(p)!r} does not exist")
+    why = missing_file_reason(p)
+    if why is not None:
+        raise CheckpointError(f"{key}: StereoHO checkpoint {str(p)!r} {why}")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same operator error
-        raise CheckpointError(f"{key}: {str(p)!r} is not a readable checkpoint ({exc.__class__.__name__}: {str(exc)[:200]})") from None
+        # Our words, not torch's: its message advises weights_only=False, which would run whatever
+        # code the file names.
+        raise CheckpointError(f"{key}: {str(p)!r} is not a StereoHO checkpoint: it cannot be read as one "
+                              f"({exc.__class__.__name__}); point {key} at a file written by "
+                              "`python -m perception.stereoho train-encoder`") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{key}: {str(p)!r} is not a StereoHO checkpoint (no format: {FORMAT!r} entry)")
     version = ckpt.get("version")

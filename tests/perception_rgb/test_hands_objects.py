@@ -169,6 +169,11 @@ def test_optional_backends_say_what_to_configure(tmp_path):
         make_object_segmenter(ObjectConfig(type="fastsam", weights=str(w)))
     with pytest.raises(InputError, match="does not exist"):
         make_object_segmenter(ObjectConfig(type="fastsam", weights=str(tmp_path / "none.pt")))
+    for make, cfg, key in ((make_object_segmenter, ObjectConfig(type="fastsam", weights=str(tmp_path)), "object"),
+                           (make_object_segmenter, ObjectConfig(type="doh100", weights=str(tmp_path)), "object"),
+                           (make_hand_detector, HandConfig(type="frankmocap", weights=str(tmp_path)), "hand")):
+        with pytest.raises(InputError, match=rf"perception\.{key}\.weights: .* is a folder, not a file"):
+            make(cfg)
     with pytest.raises(NotAvailableError, match="configure perception.object.weights"):
         make_object_segmenter(ObjectConfig(type="doh100"))
     with pytest.raises(NotAvailableError, match="configure perception.hand.weights"):

@@ -45,12 +45,31 @@ def test_missing_and_empty_weights_name_the_config_key(tmp_path, tiny_rec_cfg) -
         make_reconstructor(cfg)
     with pytest.raises(InputError, match=r"perception\.reconstruction\.weights is empty"):
         make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": ""}))
+    with pytest.raises(CheckpointError, match=r"perception\.reconstruction\.weights: .* is a folder, not a file"):
+        make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": str(tmp_path)}))
+
+
+class _NotTensors:
+    pass
+
+
+def test_a_file_that_is_no_checkpoint_is_told_in_our_words(tmp_path) -> None:
+    """torch's own message advises weights_only=False (which would run the file's code), in ANSI
+    colours; ours names the key and the fix, and nothing of that."""
+    odd = tmp_path / "odd.pt"
+    torch.save({"obj": _NotTensors()}, odd)
+    with pytest.raises(CheckpointError) as err:
+        load_model(str(odd))
+    text = str(err.value)
+    assert "weights_only" not in text and "\x1b" not in text and "WeightsUnpickler" not in text
+    assert text.endswith("`python -m perception.stereoho train-encoder`")
+    assert "is not a StereoHO checkpoint" in text
 
 
 def test_wrong_files_give_clear_errors(tmp_path, tiny_cfg) -> None:
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="is not a StereoHO checkpoint: it cannot be read as one"):
         load_model(str(junk))
     torch.save({"state_dict": {}}, tmp_path / "plain.pt")
     with pytest.raises(CheckpointError, match="not a StereoHO checkpoint"):
