@@ -143,3 +143,15 @@ def test_a_bad_recording_says_why_in_the_run_folder(tmp_path: Path) -> None:
     sentence = r.stderr.strip().splitlines()[-1].removeprefix("handover: ")
     assert sentence in (out / "run.log").read_text()
     assert json.loads((out / "summary.json").read_text())["stopped_by"] == sentence
+
+
+def test_a_calibration_error_says_why_in_the_run_folder(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    r = handover("run", "--out", str(out), *SCRIPTED, "--set",
+                 f"cameras.views=[{{name: left, calibration: {tmp_path / 'none.yaml'}}}, {{name: right}}]")
+    assert r.returncode == 2, r.stderr[-2000:]
+    sentence = r.stderr.strip().splitlines()[-1].removeprefix("handover: ")
+    assert "calibration file" in sentence and "does not exist" in sentence
+    assert sentence in (out / "run.log").read_text()
+    assert [e for e in events(out) if e["kind"] == "run_failed" and e["reason"] == sentence]
+    assert json.loads((out / "summary.json").read_text())["stopped_by"] == sentence
