@@ -42,11 +42,11 @@ def test_bad_set_is_exit_2() -> None:
     (["bench", "--trials-per-config", "0"], "must be at least 1"),
     (["run", "--dry-run"], "--dry-run and --recording PATH go together"),
     (["run", "--viz", "--set", "cameras.type=scripted", "--set", "perception.type=scripted", "--out",
-      "/tmp/handover-test-viz"], "--viz needs the rerun viewer"),
+      "{tmp}/viz"], "--viz needs the rerun viewer"),
     (["record", "--out", "/nonexistent/rec", "--seconds", "-1"], "--seconds -1.0: must be positive"),
 ])
-def test_bad_arguments_are_exit_2(args: list[str], match: str) -> None:
-    r = cli(*args)
+def test_bad_arguments_are_exit_2(args: list[str], match: str, tmp_path: Path) -> None:
+    r = cli(*(a.replace("{tmp}", str(tmp_path)) for a in args))  # a fresh run folder: a used one is refused
     assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr
 
 
