@@ -487,28 +487,8 @@ def _run_cell(cfg: HandoverConfig, records: RunRecords, out_dir: Path, *, clock:
 
         attach_video(runtime, video_path)
     if viz:
+        from handover.liveview import attach_live_view
+
         attach_live_view(runtime, save=viz_save)
     code = asyncio.run(runtime.run())
     return code, records
-
-
-def attach_live_view(runtime: Runtime, *, save: str | None = None) -> None:
-    """Stream each processed frame (images, masks), the clouds, the grasp and the arm to rerun.
-
-    Raises ``NotAvailableError`` (exit 2) with the install line when rerun is not installed.
-    """
-    from perception.viz import LiveView
-
-    view = LiveView(spawn=save is None, save=save)
-
-    def hook(frame: StereoFrame, target: HandoverTarget, state: str) -> None:
-        view.log_frame(frame, getattr(runtime.cell.perceiver, "last_observation", None))
-        if target.hand_points_base is not None:
-            view.log_points("world/hand", target.hand_points_base, (255, 170, 60))
-        if target.object_points_base is not None:
-            view.log_points("world/object", target.object_points_base, (60, 200, 255))
-        if target.T_base_grasp is not None:
-            view.log_pose("world/grasp", target.T_base_grasp)
-        view.log_pose("world/tcp", runtime.cell.arm.state().T_base_tcp)
-
-    runtime.frame_hooks.append(hook)

@@ -30,7 +30,13 @@ class LiveView:
     def __init__(self, *, spawn: bool = True, save: str | Path | None = None, app_id: str = "handover") -> None:
         rr = import_rerun()
         self.rr = rr
-        rr.init(app_id, spawn=spawn and save is None)
+        try:
+            rr.init(app_id, spawn=spawn and save is None)
+        except RuntimeError as exc:  # the SDK is there but its viewer executable is not
+            raise NotAvailableError("--viz needs the rerun viewer, which the rerun-sdk install could not start "
+                                    f"({str(exc).splitlines()[0]}): install the viewer (pip install rerun-sdk "
+                                    "brings it on most platforms), or write the view to a file with --viz-save "
+                                    "FILE.rrd") from None
         if save is not None:
             rr.save(str(save))
 
