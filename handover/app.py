@@ -321,6 +321,8 @@ class Runtime:
                 # "dropped", and the exit code must agree with what the summary prints.
                 if record.outcome != "delivered":
                     code = ExitCode.TASK_FAILED
+            if self._fault is not None:  # a component failed between trials (or before the first)
+                raise self._fault
             if self._stop.is_set() and not (self._stop_reason.endswith("end of stream") and self.end_of_stream_ok):
                 # Interrupted (a signal, a stop request) or a source ended early: never a success,
                 # whether it came during a trial or before the first one started.
