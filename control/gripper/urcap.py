@@ -64,7 +64,12 @@ FAULTS: dict[int, str] = {
 
 
 class RobotiqURCapGripper(Gripper):
-    """One socket to the URCap; every call takes a lock, so any thread may call it."""
+    """One socket to the URCap; any thread may call it.
+
+    Each request-reply exchange takes ``_lock``; an operation of several exchanges (activate, a
+    move) takes ``_op_lock`` as well, so operations never interleave, while a reading such as
+    ``width_m`` (the scripted perception reads it every frame) waits one exchange, not a whole move.
+    """
 
     def __init__(
         self,
@@ -79,7 +84,8 @@ class RobotiqURCapGripper(Gripper):
         self._sleep = sleep
         self._sock: socket.socket | None = None
         self._buf = b""
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # one request and its reply
+        self._op_lock = threading.Lock()  # one multi-exchange operation (activate, open, grasp)
 
     # -- protocol -----------------------------------------------------------------------------
     def _connect(self) -> socket.socket:
@@ -187,7 +193,7 @@ class RobotiqURCapGripper(Gripper):
 
         Blocks up to ``gripper.activate_timeout_s``; raises ``HardwareError`` on a fault or time-out.
         """
-        with self._lock:
+        with self._op_lock:
             if self._get("STA") == STA_ACTIVE and self._get("FLT") == 0:
                 logger.info("%s already active", self.name)
                 return
@@ -199,7 +205,7 @@ class RobotiqURCapGripper(Gripper):
             logger.info("%s activated", self.name)
 
     def _move(self, pos: int) -> GripResult:
-        with self._lock:
+        with self._op_lock:
             self._set(POS=pos, SPE=self.cfg.speed, FOR=self.cfg.force, GTO=1)
             deadline = self._clock() + self.cfg.timeout_s
             self._wait("PRE", lambda v: v == pos, self.cfg.timeout_s, f"accept the target position {pos}")

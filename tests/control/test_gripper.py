@@ -205,3 +205,21 @@ def test_sim_gripper_width_during_a_move() -> None:
     g.activate()
     g.grasp()
     assert seen == [pytest.approx(0.0425)]
+
+
+def test_a_width_reading_does_not_wait_for_a_whole_move(line_end: bytes) -> None:
+    """The scripted perception reads the width every frame while the gripper thread moves."""
+    import threading
+
+    with fake(line_end, stroke_s=0.6) as srv:
+        g = RobotiqURCapGripper(_cfg(srv.port))
+        g.activate()
+        mover = threading.Thread(target=g.grasp)
+        mover.start()
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        width = g.width_m()
+        waited_s = time.monotonic() - t0
+        mover.join()
+        assert waited_s < 0.1 and 0.0 < width < 0.085  # mid-stroke, read while the move goes on
+        g.close()
