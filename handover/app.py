@@ -189,7 +189,7 @@ class Runtime:
         self._worker = PerceptionWorker(cell.perceiver, self.frames, self.targets,
                                         lambda: cell.arm.state().T_base_tcp, clock=self.clock,
                                         on_result=self._on_result if self.frame_hooks else None,
-                                        on_error=lambda exc: loop.call_soon_threadsafe(self._worker_failed, exc))
+                                        on_error=lambda exc: _call_soon(loop, self._worker_failed, exc))
         self._worker.start()
 
     def _on_result(self, frame: StereoFrame, target: HandoverTarget) -> None:
@@ -434,6 +434,15 @@ class Runtime:
             hand_contacts=m.hand_contacts, min_hand_clearance_m=m.min_hand_clearance_m, phases_s=out.phases_s,
             grasp_attempts=out.grasp_attempts,
         )
+
+
+def _call_soon(loop: asyncio.AbstractEventLoop, fn: Callable[[BaseException], None], exc: BaseException) -> None:
+    """Hand ``fn(exc)`` to the event loop from another thread; a loop already closed misses nothing
+    (the run is over, and the fault watch's poll reports what it finds)."""
+    try:
+        loop.call_soon_threadsafe(fn, exc)
+    except RuntimeError:
+        pass
 
 
 def _as_fault(exc: BaseException) -> BaseException:
