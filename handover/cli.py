@@ -262,22 +262,11 @@ def cmd_doctor(args: argparse.Namespace) -> ExitCode:
 
 
 def cmd_report(args: argparse.Namespace) -> ExitCode:
-    from handover.rebuild import read_events, rebuild_summary
+    from handover.rebuild import ensure_summary
     from handover.report import write_plots, write_report
 
     run_dir = Path(args.run_dir)
-    events = read_events(run_dir)
-    finished = any(e["kind"] == "run_finished" for e in events)
-    try:
-        json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
-        whole = finished
-    except (OSError, ValueError):
-        whole = False
-    if whole:
-        print(f"summary.json is whole (the run finished its records); kept")
-    else:
-        rebuild_summary(run_dir)
-        print(f"summary.json rebuilt from events.jsonl ({'the run finished' if finished else 'the run did not finish its records'})")
+    print(ensure_summary(run_dir))
     write_plots(run_dir)
     report = write_report(run_dir, title="Handover report")
     _print_summary(run_dir)

@@ -98,3 +98,20 @@ def rebuild_summary(run_dir: Path) -> dict[str, Any]:
     write_summary_file(run_dir, body)
     log.info("rebuilt %s from events.jsonl: %d trials", run_dir / "summary.json", len(ordered))
     return body
+
+
+def ensure_summary(run_dir: Path) -> str:
+    """Keep a whole ``summary.json`` (the run finished its records), else rebuild it from the
+    events. Returns what was done, in a sentence. Raises ``InputError`` for a folder with no run."""
+    events = read_events(run_dir)
+    finished = any(e["kind"] == "run_finished" for e in events)
+    try:
+        json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+        readable = True
+    except (OSError, ValueError):
+        readable = False
+    if finished and readable:
+        return "summary.json is whole (the run finished its records); kept"
+    rebuild_summary(run_dir)
+    why = "it was missing or unreadable" if finished else "the run did not finish its records"
+    return f"summary.json rebuilt from events.jsonl ({why})"
