@@ -70,3 +70,20 @@ def test_report_and_plots_from_a_run_folder(tmp_path: Path) -> None:
     text = write_report(tmp_path).read_text()
     assert "| red_cup | 2 | 0.50 | 0.50 |" in text and "### wine_glass" in text
     assert "1x object withdrawn by 0.20 m" in text and "![scores.png](scores.png)" in text
+
+
+def test_the_events_alone_rebuild_the_summary(tmp_path: Path) -> None:
+    """Every field of a finished run's summary.json can be rebuilt from events.jsonl."""
+    from handover.rebuild import rebuild_summary
+
+    rec = make_run(tmp_path)
+    rec.extra.update(stopped_by="signal SIGTERM", cameras={"stereo_frames": 12})
+    rec.close()
+    written = json.loads((tmp_path / "summary.json").read_text())
+    (tmp_path / "summary.json").unlink()
+    rebuilt = rebuild_summary(tmp_path)
+    assert rebuilt.pop("rebuilt_from") == "events.jsonl"
+    # The aggregate is the mean of the recorded (6-decimal) scores: equal to the last decimal.
+    assert rebuilt.pop("aggregate") == pytest.approx(written.pop("aggregate"), abs=2e-6)
+    assert rebuilt == written
+    assert json.loads((tmp_path / "summary.json").read_text())["trials"] == written["trials"]
