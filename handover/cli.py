@@ -120,11 +120,25 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
     try:
         code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run", dry_run=args.dry_run,
                                      viz=args.viz or bool(args.viz_save), viz_save=args.viz_save)
+    except KeyboardInterrupt as exc:
+        _keep_interrupted_folder(out_dir, cfg, exc)
+        raise
     finally:
         logging.getLogger().removeHandler(handler)
         handler.close()
     _print_summary(records.out_dir)
     return code
+
+
+def _keep_interrupted_folder(out_dir: Path, cfg: HandoverConfig, exc: KeyboardInterrupt) -> None:
+    """A signal came before the run's records were opened: the folder still gets valid ones."""
+    if (out_dir / "events.jsonl").exists():
+        return
+    reason = str(exc) or "signal SIGINT"
+    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]))
+    records.event("stop_requested", reason=reason)
+    records.extra["stopped_by"] = reason
+    records.close()
 
 
 def _run_folder(args: argparse.Namespace, cfg: HandoverConfig) -> Path:
@@ -171,7 +185,9 @@ def _simulated_run(cfg: HandoverConfig, out_dir: Path, command: str, title: str,
     handler = add_file_log(out_dir / "run.log")
     try:
         records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or command)
-    except BaseException:
+    except BaseException as exc:
+        if isinstance(exc, KeyboardInterrupt):
+            _keep_interrupted_folder(out_dir, cfg, exc)
         logging.getLogger().removeHandler(handler)
         handler.close()
         raise

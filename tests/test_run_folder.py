@@ -67,9 +67,9 @@ def test_a_signal_at_any_moment_exits_1_with_a_valid_summary(tmp_path: Path, whe
     while time.monotonic() < deadline and not ready[when]():
         time.sleep(0.005)
     proc.send_signal(sig)
-    _stdout, stderr = proc.communicate(timeout=60)
+    stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 1, stderr[-2000:]
-    assert "Traceback" not in stderr and "interrupted" in stderr
+    assert "Traceback" not in stderr and "interrupted" in stdout + stderr
     if (out / "events.jsonl").is_file():  # the run folder got as far as its records: they are whole
         summary = json.loads((out / "summary.json").read_text())
         assert summary["schema"] == 1 and isinstance(summary["trials"], list)
