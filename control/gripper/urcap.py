@@ -3,10 +3,10 @@
 Protocol: a request is one line, ``SET VAR v [VAR v ...]\\n`` or ``GET VAR\\n``; the URCap answers
 each with one reply and no line end: the three bytes ``ack``, or ``VAR value`` (public clients
 check ``data == b'ack'`` on one ``recv``). Replies are parsed by that content, so a server that
-does end them with ``\\n`` works too. Registers: ACT (activate), GTO (go to), ATR (automatic release), POS, SPE,
-FOR (0-255, POS 0 = open), STA (0 reset, 1 activating, 3 active), PRE (echo of the requested
-position), OBJ (0 moving, 1 stopped on an object while opening, 2 while closing, 3 at the target
-with no object), FLT (fault code).
+does end them with ``\\n`` works too. Registers: ACT (activate), GTO (go to), ATR (automatic
+release), POS, SPE, FOR (0-255, POS 0 = open), STA (0 reset, 1 activating, 3 active), PRE (echo of
+the requested position), OBJ (0 moving, 1 stopped on an object while opening, 2 while closing, 3 at
+the target with no object), FLT (fault code).
 """
 
 from __future__ import annotations

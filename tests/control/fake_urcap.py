@@ -3,8 +3,10 @@
 It answers as the Robotiq Grippers URCap does, byte for byte: a request is one line; a ``SET VAR v
 ...`` is answered with the three bytes ``ack`` and a ``GET VAR`` with ``VAR value``, with no line
 end (public clients of port 63352 check ``data == b'ack'`` on one ``recv``). ``line_end=b"\\n"``
-is the variant of a server that ends its replies. It simulates the 2F-85's registers in real time: activation delay, finger travel, an object that
-stops the fingers while closing, a fault code, and a gripper that never finishes.
+is the variant of a server that ends its replies. It simulates the 2F-85's registers in real time:
+activation delay, finger travel, an object that stops the fingers while closing (fixed, or asked of
+a probe such as the scripted person), a fault code, a gripper that never finishes, and a URCap
+that dies mid-run (``kill``).
 """
 
 from __future__ import annotations
