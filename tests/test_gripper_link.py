@@ -64,8 +64,9 @@ def test_a_whole_scripted_handover_against_the_urcap(tmp_path: Path, line_end: b
     assert grasps and grasps[-1]["object"] is True  # the URCap reported the object (OBJ 2)
 
 
-def test_losing_the_gripper_link_mid_trial_is_a_hardware_fault(tmp_path: Path) -> None:
-    """The URCap dies while the arm approaches: the arm is stopped first, the run raises the
+@pytest.mark.parametrize("state", ["approaching", "grasping"])
+def test_losing_the_gripper_link_mid_trial_is_a_hardware_fault(tmp_path: Path, state: str) -> None:
+    """The URCap dies while the arm approaches or the fingers close: the arm is stopped first, the run raises the
     gripper's HardwareError (exit 3), the trial is recorded as failed with that reason, and the
     state machine stops at once rather than going on without perception."""
     srv, holder = start_fake(b"")
@@ -83,7 +84,7 @@ def test_losing_the_gripper_link_mid_trial_is_a_hardware_fault(tmp_path: Path) -
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             task = rt._task
-            if task is not None and task.state == "approaching":
+            if task is not None and task.state == state:
                 srv.kill()
                 killed.append(records._clock() - records._t0)
                 return
@@ -94,7 +95,7 @@ def test_losing_the_gripper_link_mid_trial_is_a_hardware_fault(tmp_path: Path) -
         asyncio.run(rt.run())
     records.close()
     srv.close()
-    assert killed, "the trial never reached approaching"
+    assert killed, f"the trial never reached {state}"
     assert order and order[0] == "arm"
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(summary["trials"]) == 1
