@@ -193,7 +193,8 @@ def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, cameras:
                 name, err = item
                 ended.add(name)
                 if not summary.stopped_by or err is not None:
-                    summary.stopped_by = f"camera {name}: {err}" if err else f"camera {name}: end of stream"
+                    said = str(err) if err else "end of stream"  # a camera's error may name it already
+                    summary.stopped_by = said if said.startswith(f"camera {name}") else f"camera {name}: {said}"
                 error = error or err
                 first_end = first_end or time.monotonic()
                 continue
