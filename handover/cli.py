@@ -131,10 +131,18 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
 
 
 def _keep_interrupted_folder(out_dir: Path, cfg: HandoverConfig, exc: KeyboardInterrupt) -> None:
-    """A signal came before the run's records were opened: the folder still gets valid ones."""
-    if (out_dir / "events.jsonl").exists():
-        return
+    """A signal came before the run's records were opened (or while they were): the folder still
+    gets valid ones."""
+    from handover.rebuild import finish_interrupted
+
     reason = str(exc) or "signal SIGINT"
+    if (out_dir / "events.jsonl").exists():
+        try:
+            finish_interrupted(out_dir, reason)
+            return
+        except InputError:  # cut before its first line: nothing in it to keep, start the records afresh
+            for name in ("events.jsonl", "summary.json"):
+                (out_dir / name).unlink(missing_ok=True)
     records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]))
     records.event("stop_requested", reason=reason)
     records.extra["stopped_by"] = reason

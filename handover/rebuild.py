@@ -115,3 +115,19 @@ def ensure_summary(run_dir: Path) -> str:
     rebuild_summary(run_dir)
     why = "it was missing or unreadable" if finished else "the run did not finish its records"
     return f"summary.json rebuilt from events.jsonl ({why})"
+
+
+def finish_interrupted(run_dir: Path, reason: str) -> None:
+    """Close the records of a run whose process was interrupted while it opened them (a signal
+    inside ``RunRecords``' constructor): the stop and the end are appended to ``events.jsonl`` and
+    ``summary.json`` is written from it. Does nothing when the run finished its records."""
+    events = read_events(run_dir)
+    if any(e["kind"] == "run_finished" for e in events):
+        return
+    t_s = max(float(e.get("t_s", 0.0)) for e in events)
+    with open(run_dir / "events.jsonl", "a", encoding="utf-8") as fh:
+        for kind, data in (("stop_requested", {"reason": reason}), ("run_finished", {"extra": {"stopped_by": reason}})):
+            fh.write(json.dumps({"t_s": t_s, "kind": kind, **data}, separators=(",", ":")) + "\n")
+    body = rebuild_summary(run_dir)
+    body.pop("rebuilt_from", None)
+    write_summary_file(run_dir, body)

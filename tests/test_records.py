@@ -87,3 +87,17 @@ def test_the_events_alone_rebuild_the_summary(tmp_path: Path) -> None:
     assert rebuilt.pop("aggregate") == pytest.approx(written.pop("aggregate"), abs=2e-6)
     assert rebuilt == written
     assert json.loads((tmp_path / "summary.json").read_text())["trials"] == written["trials"]
+
+
+def test_records_cut_while_opening_are_finished_by_the_interrupt(tmp_path: Path) -> None:
+    """A signal inside RunRecords' constructor (events.jsonl open, no summary yet): the records are
+    closed with the signal as stopped_by."""
+    from handover.rebuild import finish_interrupted
+
+    RunRecords(tmp_path, HandoverConfig(), command="test")
+    (tmp_path / "summary.json").unlink()
+    finish_interrupted(tmp_path, "signal SIGTERM")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["trials"] == [] and summary["stopped_by"] == "signal SIGTERM" and "rebuilt_from" not in summary
+    kinds = [json.loads(x)["kind"] for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert kinds == ["run_started", "stop_requested", "run_finished"]
