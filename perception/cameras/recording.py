@@ -208,6 +208,7 @@ class _FileCamera(Camera):
     def _skip(self, bad: BadFrame) -> None:
         """Skip the frame at ``_index`` (its stamp too), or raise it when strict."""
         if self.strict:
+            self.timebase.leave(self.name)  # this view ends here: the others need not wait for it
             raise bad
         log.warning("%s; skipped (frame %d)", bad, self._index)
         self.skipped += 1
