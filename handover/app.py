@@ -323,10 +323,12 @@ class Runtime:
                     code = ExitCode.TASK_FAILED
             if self._fault is not None:  # a component failed between trials (or before the first)
                 raise self._fault
-            if self._stop.is_set() and not (self._stop_reason.endswith("end of stream") and self.end_of_stream_ok):
-                # Interrupted (a signal, a stop request) or a source ended early: never a success,
-                # whether it came during a trial or before the first one started.
-                code = ExitCode.TASK_FAILED
+            if self._stop.is_set():
+                # A dry run is done when its recording ended (its trials abort without a robot to
+                # hand to); anything else that stopped the run - a signal, a stop request, a live
+                # source that ended - is never a success, during a trial or before the first.
+                ended = self._stop_reason.endswith("end of stream") and self.end_of_stream_ok
+                code = ExitCode.OK if ended else ExitCode.TASK_FAILED
             if self._camera_error is not None:
                 err = self._camera_error
                 # A bad recording (undecodable frame) is bad input (exit 2); anything else from a

@@ -77,10 +77,11 @@ def write_recording(root: Path, counts: dict[str, int], fps: dict[str, float], *
     return root
 
 
-def dry_run(tmp_path: Path, rec: Path, *, strict: bool = False) -> tuple[ExitCode | BaseException, NotingPerceiver, dict]:
+def dry_run(tmp_path: Path, rec: Path, *extra: str,
+            strict: bool = False) -> tuple[ExitCode | BaseException, NotingPerceiver, dict]:
     cfg = load_config(None, ["cameras.type=recording", f"cameras.recording={rec}", "perception.type=scripted",
                              "robot.type=sim", "gripper.type=sim", "run.trials=1000",
-                             "cameras.playback_speed=0", f"cameras.strict_recording={str(strict).lower()}"])
+                             "cameras.playback_speed=0", f"cameras.strict_recording={str(strict).lower()}", *extra])
     cameras = make_cameras(cfg.cameras)  # as build_cell makes them
     perceiver = NotingPerceiver()
     cell = Cell(arm=FakeArm(pose_from_vector(cfg.task.home_pose)), gripper=FakeGripper(), cameras=cameras,
@@ -132,3 +133,13 @@ def test_strict_ends_at_a_bad_frame_after_processing_every_frame_before_it(tmp_p
     assert isinstance(err, InputError) and str(bad) in str(err)
     assert perceiver.seen[:45] == [(i, i) for i in range(45)]
     assert str(bad) in summary["stopped_by"] and "camera left: camera left" not in summary["stopped_by"]
+
+
+def test_a_dry_run_is_done_when_its_recording_ends_even_after_aborted_trials(tmp_path: Path) -> None:
+    """Nobody to hand to in a recording: trials abort on the no-pair rule; the run still ends at
+    the end of the recording, exit 0, every frame processed."""
+    rec = write_recording(tmp_path / "rec", {"left": 40, "right": 40}, {"left": 10.0, "right": 10.0}, video=False)
+    code, perceiver, summary = dry_run(tmp_path, rec, "task.no_object_timeout_s=0.05", "cameras.playback_speed=1")
+    assert code == ExitCode.OK
+    assert summary["trials"] and summary["trials"][0]["outcome"] == "aborted"
+    assert perceiver.seen == [(i, i) for i in range(40)]
