@@ -25,7 +25,7 @@ import numpy as np
 from control.errors import HardwareError
 from control.interface import Arm, Gripper
 from handover.config import HandoverConfig
-from handover.errors import ExitCode, InputError, NotAvailableError
+from handover.errors import ExitCode, InputError, NotAvailableError, exit_code_for
 from handover.fsm import HandoverTask, TrialOutcome
 from handover.latest import Latest
 from handover.records import RunRecords, TrialRecord
@@ -45,9 +45,16 @@ LOSSLESS_POLL_S = 0.002
 
 @dataclass(frozen=True)
 class EndOfStreamMarker:
-    """Queued after a recording's last frame in lossless runs."""
+    """Queued after a recording's last frame in lossless runs (``error``: it ended on a bad frame)."""
 
     camera: str
+    error: BaseException | None = None
+
+
+def camera_reason(name: str, error: BaseException | str) -> str:
+    """``camera NAME: what``, without saying the camera twice when the message already does."""
+    text = str(error)
+    return text if text.startswith(f"camera {name}") else f"camera {name}: {text}"
 
 
 @dataclass
@@ -136,6 +143,8 @@ class Runtime:
         self._shutting_down = False
         self._pending: list[asyncio.Task[None]] = []  # strong references to fire-and-forget tasks
         self._camera_error: BaseException | None = None
+        # A component failure that ends the run (the perception worker's); raised once the arm holds.
+        self._fault: BaseException | None = None
         self._frame_queue: asyncio.Queue[CameraFrame | EndOfStreamMarker] = asyncio.Queue(maxsize=64)
 
     # ---------------------------------------------------------------- lifecycle
@@ -179,7 +188,8 @@ class Runtime:
             self._camera_threads.append(th)
         self._worker = PerceptionWorker(cell.perceiver, self.frames, self.targets,
                                         lambda: cell.arm.state().T_base_tcp, clock=self.clock,
-                                        on_result=self._on_result if self.frame_hooks else None)
+                                        on_result=self._on_result if self.frame_hooks else None,
+                                        on_error=lambda exc: _call_soon(loop, self._worker_failed, exc))
         self._worker.start()
 
     def _on_result(self, frame: StereoFrame, target: HandoverTarget) -> None:
@@ -189,6 +199,12 @@ class Runtime:
                 hook(frame, target, state)
             except Exception:  # an overlay must never stop perception
                 log.exception("frame hook failed")
+
+    def _worker_failed(self, exc: BaseException) -> None:
+        """The perception worker died (on the event loop, at once): stop the trial now."""
+        if self._fault is None:
+            self._fault = _as_fault(exc)
+            self.request_stop(str(self._fault))
 
     def _enqueue(self, frame: CameraFrame) -> None:
         try:
@@ -201,15 +217,18 @@ class Runtime:
     def _camera_ended(self, name: str, error: BaseException | None) -> None:
         if self._shutting_down:
             return
-        if error is not None and self._camera_error is None:
+        if self._stop.is_set():
+            return
+        if self.lossless:
+            # Drain first: the sync loop stops the run once every frame before this one is processed
+            # (a bad frame of a strict dry run keeps every frame before it).
+            marker = EndOfStreamMarker(name, error)
+            self._pending.append(asyncio.get_running_loop().create_task(self._frame_queue.put(marker)))
+        elif error is not None and self._camera_error is None:
             self._camera_error = error
-            self.request_stop(f"camera {name}: {error}")
-        elif error is None and not self._stop.is_set():
-            if self.lossless:
-                # Drain first: the sync loop stops the run once every frame before this is processed.
-                self._pending.append(asyncio.get_running_loop().create_task(self._frame_queue.put(EndOfStreamMarker(name))))
-            else:
-                self.request_stop(f"camera {name}: end of stream")
+            self.request_stop(camera_reason(name, error))
+        elif error is None:
+            self.request_stop(f"camera {name}: end of stream")
 
     async def _sync_loop(self) -> None:
         ended: set[str] = set()
@@ -217,11 +236,15 @@ class Runtime:
             frame = await self._frame_queue.get()
             if isinstance(frame, EndOfStreamMarker):
                 ended.add(frame.camera)
-                if len(ended) == len(self.cell.cameras):
+                if frame.error is not None or len(ended) == len(self.cell.cameras):
                     worker = self._worker
                     while worker is not None and worker.processed < worker.taken_count and worker.error is None:
                         await asyncio.sleep(LOSSLESS_POLL_S)
-                    self.request_stop(f"camera {frame.camera}: end of stream")
+                    if frame.error is not None and self._camera_error is None:
+                        self._camera_error = frame.error
+                        self.request_stop(camera_reason(frame.camera, frame.error))
+                    else:
+                        self.request_stop(f"camera {frame.camera}: end of stream")
                 continue
             stereo = self.sync.push(frame)
             if stereo is not None:
@@ -232,9 +255,12 @@ class Runtime:
                         await asyncio.sleep(LOSSLESS_POLL_S)
 
     async def _fault_watch(self) -> None:
-        while True:
+        """Ends when a component failed (the worker's callback sets ``_fault`` at once; this poll
+        is the backstop). The caller raises ``_fault``."""
+        while self._fault is None:
             if self._worker is not None and self._worker.error is not None:
-                raise RuntimeError(f"the perception chain failed: {self._worker.error}") from self._worker.error
+                self._worker_failed(self._worker.error)
+                break
             await asyncio.sleep(FAULT_POLL_S)
 
     async def _shutdown(self) -> None:
@@ -268,11 +294,13 @@ class Runtime:
     async def run(self) -> ExitCode:
         """Run the configured trials. Returns the exit code; re-raises bugs after stopping the arm."""
         loop = asyncio.get_running_loop()
+        previous: dict[int, Any] = {}
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
+                previous[sig] = signal.getsignal(sig)
                 loop.add_signal_handler(sig, self.request_stop, f"signal {signal.Signals(sig).name}")
-            except (NotImplementedError, RuntimeError):  # not the main thread (tests)
-                pass
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread (tests)
+                previous.pop(sig, None)
         helpers: list[asyncio.Task[None]] = []
         code = ExitCode.OK
         try:
@@ -284,8 +312,6 @@ class Runtime:
                     break
                 result = await self._run_one(i, helpers[1])
                 if result is None:
-                    ended = self._stop_reason.endswith("end of stream")
-                    code = ExitCode.OK if ended and self.end_of_stream_ok else ExitCode.TASK_FAILED
                     break
                 outcome, record = result
                 if outcome.final_state == "stopped":
@@ -295,11 +321,23 @@ class Runtime:
                 # "dropped", and the exit code must agree with what the summary prints.
                 if record.outcome != "delivered":
                     code = ExitCode.TASK_FAILED
+            if self._fault is not None:  # a component failed between trials (or before the first)
+                raise self._fault
+            if self._stop.is_set():
+                # A dry run is done when its recording ended (its trials abort without a robot to
+                # hand to); anything else that stopped the run - a signal, a stop request, a live
+                # source that ended - is never a success, during a trial or before the first.
+                ended = self._stop_reason.endswith("end of stream") and self.end_of_stream_ok
+                code = ExitCode.OK if ended else ExitCode.TASK_FAILED
             if self._camera_error is not None:
                 err = self._camera_error
                 # A bad recording (undecodable frame) is bad input (exit 2); anything else from a
                 # camera is the device (exit 3).
                 raise err if isinstance(err, (HardwareError, InputError)) else HardwareError(str(err))
+        except BaseException as exc:
+            if not self._stop_reason:  # a fault in start-up or a trial: say why in stopped_by
+                self._stop_reason = str(exc) or exc.__class__.__name__
+            raise
         finally:
             for t in helpers:
                 t.cancel()
@@ -307,7 +345,9 @@ class Runtime:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
                     loop.remove_signal_handler(sig)
-                except (NotImplementedError, RuntimeError):
+                    if sig in previous:  # asyncio leaves the default; put the caller's back
+                        signal.signal(sig, previous[sig])
+                except (NotImplementedError, RuntimeError, ValueError):
                     pass
             self.records.extra["cameras"] = {"stereo_frames": self.sync.paired, "unmatched_frames": self.sync.unmatched,
                                              "frames_per_camera": {t.camera.name: t.frames for t in self._camera_threads}}
@@ -337,18 +377,26 @@ class Runtime:
         done, _ = await asyncio.wait({trial, stopper, fault_watch}, return_when=asyncio.FIRST_COMPLETED)
         stopper.cancel()
         if trial not in done:
-            trial.cancel()
+            # The arm holds before anything else (the trial's own cancellation holds it too).
             self.cell.arm.hold()
+            trial.cancel()
             try:
                 await trial
             except (asyncio.CancelledError, Exception):
                 pass
-            if fault_watch in done:
-                fault_watch.result()  # re-raises the component's failure
             self.records.event("trial_interrupted", trial=index, state=task.state, reason=self._stop_reason)
-            self.records.add_trial(TrialRecord(trial=index, outcome="aborted",
-                                               failure=f"interrupted: {self._stop_reason}",
-                                               phases_s=task.outcome.phases_s, seed=self.cfg.run.seed))
+            fault = self._fault
+            self.records.add_trial(TrialRecord(
+                trial=index, object=setup.object if setup else "", filled=bool(setup and setup.filled),
+                location=setup.location if setup else None, style=setup.style if setup else "",
+                seed=setup.seed if setup else self.cfg.run.seed + index,
+                outcome="failed" if fault is not None else "aborted",
+                failure=str(fault) if fault is not None else f"interrupted: {self._stop_reason}",
+                scores=score_trial(grasped=task.outcome.grasped, delivered=False, t_s=None, d_mm=None,
+                                   filled=bool(setup and setup.filled)).as_dict(),
+                phases_s=task.outcome.phases_s, grasp_attempts=task.outcome.grasp_attempts))
+            if fault is not None:
+                raise fault  # a device fault: exit 3 (HardwareError), or a bug with its traceback
             return None
         try:
             outcome = trial.result()
@@ -390,51 +438,70 @@ class Runtime:
         )
 
 
+def _call_soon(loop: asyncio.AbstractEventLoop, fn: Callable[[BaseException], None], exc: BaseException) -> None:
+    """Hand ``fn(exc)`` to the event loop from another thread; a loop already closed misses nothing
+    (the run is over, and the fault watch's poll reports what it finds)."""
+    try:
+        loop.call_soon_threadsafe(fn, exc)
+    except RuntimeError:
+        pass
+
+
+def _as_fault(exc: BaseException) -> BaseException:
+    """A perception-worker failure as the run's error: a device fault stays one (exit 3: the
+    scripted chain reads the gripper, a camera may drop); anything else is a bug in the chain."""
+    if isinstance(exc, (HardwareError, InputError)):
+        return exc
+    err = RuntimeError(f"the perception chain failed: {exc}")
+    err.__cause__ = exc
+    return err
+
+
 def run_handover(cfg: HandoverConfig, out_dir: Path, *, command: str, video_path: Path | None = None,
                  dry_run: bool = False, viz: bool = False, viz_save: str | None = None) -> tuple[ExitCode, RunRecords]:
     """Build the cell, run it on a fresh event loop, always write the records. Blocks for the run."""
     clock = time.monotonic
     records = RunRecords(out_dir, cfg, command=command, clock_s=clock)
-    cell: Cell | None = None
+    cells: list[Cell] = []
     try:
-        cell = build_cell(cfg, clock=clock)
-        runtime = Runtime(cfg, cell, records, clock=clock, lossless=dry_run, end_of_stream_ok=dry_run)
-        if dry_run:
-            from handover.dryrun import DryRunOutputs
-
-            DryRunOutputs(runtime, out_dir, overlay_fps=min(v.fps for v in cfg.cameras.views))
-        if video_path is not None:
-            from handover.video import attach_video
-
-            attach_video(runtime, video_path)
-        if viz:
-            attach_live_view(runtime, save=viz_save)
-        code = asyncio.run(runtime.run())
-        return code, records
+        return _run_cell(cfg, records, out_dir, clock=clock, video_path=video_path, dry_run=dry_run, viz=viz,
+                         viz_save=viz_save, cell_out=lambda c: cells.append(c))
+    except KeyboardInterrupt as exc:  # a signal before or after the runtime's own handlers
+        reason = str(exc) or "signal SIGINT"
+        records.event("stop_requested", reason=reason)
+        records.extra["stopped_by"] = records.extra.get("stopped_by") or reason
+        raise
+    except Exception as exc:
+        if exit_code_for(exc) is not None:  # the sentence the terminal gets goes into the records too
+            records.fail(str(exc))
+        else:
+            records.fail(f"internal error: {exc.__class__.__name__}: {exc}")
+        raise
     finally:
-        if cell is not None and "on_close" in cell.extra:
-            cell.extra["on_close"]()
+        for cell in cells:
+            if "on_close" in cell.extra:
+                cell.extra["on_close"]()
         records.close()
 
 
-def attach_live_view(runtime: Runtime, *, save: str | None = None) -> None:
-    """Stream each processed frame (images, masks), the clouds, the grasp and the arm to rerun.
+def _run_cell(cfg: HandoverConfig, records: RunRecords, out_dir: Path, *, clock: Callable[[], float],
+              video_path: Path | None, dry_run: bool, viz: bool, viz_save: str | None,
+              cell_out: Callable[[Cell], None]) -> tuple[ExitCode, RunRecords]:
+    """Build the cell and run it on a fresh event loop. Blocks for the run."""
+    cell = build_cell(cfg, clock=clock)
+    cell_out(cell)
+    runtime = Runtime(cfg, cell, records, clock=clock, lossless=dry_run, end_of_stream_ok=dry_run)
+    if dry_run:
+        from handover.dryrun import DryRunOutputs
 
-    Raises ``NotAvailableError`` (exit 2) with the install line when rerun is not installed.
-    """
-    from perception.viz import LiveView
+        DryRunOutputs(runtime, out_dir, overlay_fps=min(v.fps for v in cfg.cameras.views))
+    if video_path is not None:
+        from handover.video import attach_video
 
-    view = LiveView(spawn=save is None, save=save)
+        attach_video(runtime, video_path)
+    if viz:
+        from handover.liveview import attach_live_view
 
-    def hook(frame: StereoFrame, target: HandoverTarget, state: str) -> None:
-        view.log_frame(frame, getattr(runtime.cell.perceiver, "last_observation", None))
-        if target.hand_points_base is not None:
-            view.log_points("world/hand", target.hand_points_base, (255, 170, 60))
-        if target.object_points_base is not None:
-            view.log_points("world/object", target.object_points_base, (60, 200, 255))
-        if target.T_base_grasp is not None:
-            view.log_pose("world/grasp", target.T_base_grasp)
-        view.log_pose("world/tcp", runtime.cell.arm.state().T_base_tcp)
-
-    runtime.frame_hooks.append(hook)
-    runtime.close_hooks.append(view.close)
+        attach_live_view(runtime, save=viz_save)
+    code = asyncio.run(runtime.run())
+    return code, records

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -37,8 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.add_argument("--dry-run", action="store_true", help="replay a recording; the robot is the kinematic simulator")
     p.add_argument("--recording", metavar="PATH", help="recording folder or RealSense file for --dry-run")
+    p.add_argument("--strict", action="store_true", help="a recording frame that cannot be decoded ends the run "
+                                                          "(exit 2) instead of being skipped with a warning")
     p.add_argument("--trials", type=int, metavar="N", help="number of handovers (default: run.trials)")
-    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<UTC time>/)")
+    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<UTC time>/, never a folder already used)")
     p.add_argument("--viz", action="store_true", help="stream images, masks, clouds, grasps and the arm to the rerun "
                                                        "viewer (the optional extra: pip install -e '.[viz]')")
     p.add_argument("--viz-save", metavar="FILE.rrd", help="write the live view to an .rrd file to open later")
@@ -89,6 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=cmd_doctor)
 
+    p = sub.add_parser("report", help="write report.md (and summary.json, rebuilt from events.jsonl when the run "
+                                      "was killed before it finished its records) for a run folder")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.set_defaults(func=cmd_report)
+
     p = sub.add_parser("fsm", help="the handover state machine")
     p.add_argument("--diagram", action="store_true", help="print it as a Mermaid state diagram")
     p.set_defaults(func=cmd_fsm)
@@ -112,6 +120,8 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
         from handover.dryrun import dry_run_config
 
         cfg = dry_run_config(cfg, args.recording)
+    if args.strict:
+        cfg = cfg.model_copy(update={"cameras": cfg.cameras.model_copy(update={"strict_recording": True})})
     if args.trials is not None:
         if args.trials < 1:
             raise ConfigError(f"--trials {args.trials}: must be at least 1")
@@ -121,6 +131,9 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
     try:
         code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run", dry_run=args.dry_run,
                                      viz=args.viz or bool(args.viz_save), viz_save=args.viz_save)
+    except KeyboardInterrupt as exc:
+        _keep_interrupted_folder(out_dir, cfg, exc)
+        raise
     finally:
         logging.getLogger().removeHandler(handler)
         handler.close()
@@ -128,10 +141,34 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
     return code
 
 
+def _keep_interrupted_folder(out_dir: Path, cfg: HandoverConfig, exc: KeyboardInterrupt) -> None:
+    """A signal came before the run's records were opened (or while they were): the folder still
+    gets valid ones."""
+    from handover.rebuild import finish_interrupted
+
+    reason = str(exc) or "signal SIGINT"
+    if (out_dir / "events.jsonl").exists():
+        try:
+            finish_interrupted(out_dir, reason)
+            return
+        except InputError:  # cut before its first line: nothing in it to keep, start the records afresh
+            for name in ("events.jsonl", "summary.json"):
+                (out_dir / name).unlink(missing_ok=True)
+    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]))
+    records.event("stop_requested", reason=reason)
+    records.extra["stopped_by"] = reason
+    records.close()
+
+
 def _run_folder(args: argparse.Namespace, cfg: HandoverConfig) -> Path:
     from handover.records import default_run_dir
 
     out_dir = Path(args.out) if args.out else default_run_dir(cfg.run.out_dir)
+    if args.out and out_dir.is_dir() and any(out_dir.iterdir()):
+        # Two runs in one folder would mix their events and observations under one summary.
+        held = ", ".join(sorted(p.name for p in out_dir.iterdir())[:4])
+        raise InputError(f"--out {out_dir} is not empty (it holds {held}{', ...' if len(list(out_dir.iterdir())) > 4 else ''}): "
+                         "refusing to mix two runs in one folder; give a new or empty folder")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -165,9 +202,23 @@ def _simulated_run(cfg: HandoverConfig, out_dir: Path, command: str, title: str,
     from handover.report import write_plots, write_report
 
     handler = add_file_log(out_dir / "run.log")
-    records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or command)
+    try:
+        records = RunRecords(out_dir, cfg, command=" ".join(sys.argv[1:]) or command)
+    except BaseException as exc:
+        if isinstance(exc, KeyboardInterrupt):
+            _keep_interrupted_folder(out_dir, cfg, exc)
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+        raise
     try:
         code = body(records)
+    except KeyboardInterrupt as exc:
+        records.event("stop_requested", reason=str(exc) or "signal SIGINT")
+        records.extra["stopped_by"] = records.extra.get("stopped_by") or str(exc) or "signal SIGINT"
+        raise
+    except Exception as exc:
+        records.fail(str(exc) if exit_code_for(exc) is not None else f"internal error: {exc.__class__.__name__}: {exc}")
+        raise
     finally:
         records.close()
         logging.getLogger().removeHandler(handler)
@@ -222,7 +273,7 @@ def _print_summary(out_dir: Path) -> None:
 
 
 def cmd_record(args: argparse.Namespace) -> ExitCode:
-    from perception.cameras.recording import record
+    from perception.cameras.recorder import record
 
     cfg = _load(args)
     if args.background:
@@ -263,6 +314,19 @@ def cmd_doctor(args: argparse.Namespace) -> ExitCode:
     return ExitCode.OK if all(r.ok for r in rows) else ExitCode.HARDWARE
 
 
+def cmd_report(args: argparse.Namespace) -> ExitCode:
+    from handover.rebuild import ensure_summary
+    from handover.report import write_plots, write_report
+
+    run_dir = Path(args.run_dir)
+    print(ensure_summary(run_dir))
+    write_plots(run_dir)
+    report = write_report(run_dir, title="Handover report")
+    _print_summary(run_dir)
+    print(f"report: {report}")
+    return ExitCode.OK
+
+
 def cmd_fsm(args: argparse.Namespace) -> ExitCode:
     from handover.fsm import STATES, TRANSITIONS, mermaid_diagram
 
@@ -275,14 +339,29 @@ def cmd_fsm(args: argparse.Namespace) -> ExitCode:
     return ExitCode.OK
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM before (or after) the runtime's own handlers: the run is interrupted."""
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise Interrupted(f"signal {signal.Signals(signum).name}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    # From the first instant, SIGINT and SIGTERM interrupt (exit 1, records flushed) rather than
+    # kill: the runtime replaces these handlers while it runs and puts them back after.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, _interrupt)
+        except ValueError:  # not the main thread (an embedding program): keep its handlers
+            break
     setup_logging()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except KeyboardInterrupt:
-        print("handover: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"handover: interrupted ({exc or 'signal SIGINT'})", file=sys.stderr)
         return int(ExitCode.TASK_FAILED)
     except Exception as exc:
         code = exit_code_for(exc)

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError, NotAvailableError
+from handover.errors import InputError, NotAvailableError, missing_file_reason
 from handover.types import Box, Mask
 from perception.config import ObjectConfig
 from perception.hands.base import HandDetection
@@ -72,8 +72,8 @@ def load_doh100(path: str | Path, device: str = "cpu") -> Any:
                                 "checkpoint faster_rcnn_1_8_132028.pth (nothing is downloaded); or use "
                                 "perception.object.type: grabcut, which needs no weights")
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"perception.object.weights: {path} does not exist (copy the 100DOH checkpoint "
+    if (why := missing_file_reason(path)) is not None:
+        raise InputError(f"perception.object.weights: {path} {why} (copy the 100DOH checkpoint "
                          f"faster_rcnn_1_8_132028.pth there)")
     require_torchvision()
     key = (str(path.resolve()), device)

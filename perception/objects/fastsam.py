@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError, NotAvailableError
+from handover.errors import InputError, NotAvailableError, missing_file_reason
 from handover.types import Box, Mask
 from perception.config import ObjectConfig
 from perception.hands.base import WRIST, HandDetection
@@ -51,8 +51,8 @@ def load_fastsam(weights: str, key: str = "perception.object.weights") -> Any:
         raise NotAvailableError(f"perception.object.type fastsam needs {key} (a FastSAM-s.pt or FastSAM-x.pt "
                                 f"file); or use perception.object.type: grabcut, which needs no weights")
     path = Path(weights)
-    if not path.is_file():
-        raise InputError(f"{key}: {path} does not exist (nothing is downloaded; copy the FastSAM checkpoint there)")
+    if (why := missing_file_reason(path)) is not None:
+        raise InputError(f"{key}: {path} {why} (nothing is downloaded; copy the FastSAM checkpoint there)")
     ultralytics = require_ultralytics()
     try:
         model = ultralytics.FastSAM(str(path))

@@ -170,6 +170,9 @@ def test_optional_backends_say_what_to_configure(tmp_path):
         make_object_segmenter(ObjectConfig(type="fastsam", weights=str(w)))
     with pytest.raises(InputError, match="does not exist"):
         make_object_segmenter(ObjectConfig(type="fastsam", weights=str(tmp_path / "none.pt")))
+    for cfg in (ObjectConfig(type="fastsam", weights=str(tmp_path)), ObjectConfig(type="doh100", weights=str(tmp_path))):
+        with pytest.raises(InputError, match=r"perception\.object\.weights: .* is a folder, not a file"):
+            make_object_segmenter(cfg)
     with pytest.raises(NotAvailableError, match="needs perception.object.weights"):
         make_object_segmenter(ObjectConfig(type="doh100"))
     # FrankMocap is not offered (no placeholder): the config says which values are.
