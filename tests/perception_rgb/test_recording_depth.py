@@ -74,10 +74,18 @@ def test_a_bad_depth_image_is_a_clear_input_error(tmp_path: Path, bad: np.ndarra
     w.write(StereoFrame(0, 0.0, (f,), (calib,)))
     w.close()
     cv2.imwrite(str(tmp_path / "left_depth" / "000000.png"), bad)
-    cam = make_recording_cameras(tmp_path, speed=0)[0]
+    # --strict: the run ends on it, naming the file.
+    cam = make_recording_cameras(tmp_path, speed=0, strict=True)[0]
     cam.open()
     with pytest.raises(InputError, match=match):
         cam.read(1.0)
+    cam.close()
+    # Otherwise the frame is skipped (a warning names it) and the recording goes on to its end.
+    cam = make_recording_cameras(tmp_path, speed=0)[0]
+    cam.open()
+    with pytest.raises(EndOfStream):
+        cam.read(1.0)
+    assert cam.skipped == 1
     cam.close()
 
 
