@@ -153,7 +153,7 @@ def cmd_capture(args: argparse.Namespace, robot_factory: RobotFactory, camera_fa
 def cmd_solve(args: argparse.Namespace) -> int:
     from calibration.dataset import load_folder
     from calibration.pipeline import detect_folder, raw_opencv_tsai, solve_detections
-    from calibration.report import methods_table, solution_lines
+    from calibration.report import methods_table, solution_lines, uncertainty_lines
     from calibration.result import result_dict, save_result
 
     _cfg, ccfg = _config(args.config)
@@ -168,15 +168,20 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print()
     chosen = solutions[0]
     if len(solutions) > 1:
-        best = min(solutions, key=lambda s: s.quality.reprojection.mean)
-        # Tsai (listed first) unless another method is clearly better (they usually refine to one answer).
-        if solutions[0].quality.reprojection.mean > 1.01 * best.quality.reprojection.mean + 1e-3:
+        # Judged on images left out of each solve (k-fold), not on the residuals of those it was fitted to:
+        # Tsai (listed first) unless another method clearly predicts unseen images better.
+        best = min(solutions, key=lambda s: s.held_out_px)
+        if solutions[0].held_out_px > 1.01 * best.held_out_px + 1e-3:
             chosen = best
         _print(methods_table(solutions, chosen, raw_opencv_tsai(det, folder, args.setup, solutions[0].used)))
-        print(f"written: {chosen.method} (" + ("the default" if chosen is solutions[0] else
-                                                 "clearly the lowest mean reprojection error") + ")")
+        kept = "refined" if chosen.refined else "closed form"
+        print(f"written: {chosen.method} {kept} (" + ("the default" if chosen is solutions[0] else
+                                                       "clearly the lowest held-out corner error") +
+              f"; held-out {chosen.held_out_px:.3f} px)")
     for w in chosen.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    if len(solutions) > 1:
+        _print(uncertainty_lines(chosen))
     camera = args.camera or str(folder.intrinsics.extra.get("name") or Path(args.dir).resolve().name)
     out = Path(args.out) if args.out else Path(args.dir) / DEFAULT_OUT
     save_result(out, result_dict(chosen, folder.intrinsics, camera, str(Path(args.dir))))

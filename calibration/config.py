@@ -73,6 +73,13 @@ class CalibrationConfig(Section):
     min_axis_spread_deg: float = Field(default=1.0, gt=0, le=30)
     warn_axis_spread_deg: float = Field(default=5.0, gt=0, le=45)
     warn_span_deg: float = Field(default=20.0, gt=0, le=180)
+    # solve: the refined answer is written only when it predicts the corners of left-out samples
+    # better than the closed form, over this many interleaved folds (k-fold held-out prediction).
+    holdout_folds: int = Field(default=6, ge=2, le=20)
+    # solve warns (with advice on which samples to add) when one standard deviation of the camera's
+    # position or rotation along any camera axis, from the reprojection Jacobian, exceeds these.
+    warn_position_sd_mm: float = Field(default=0.5, gt=0, le=100)
+    warn_rotation_sd_deg: float = Field(default=0.05, gt=0, le=20)
     # `check` fails (exit 1) when the mean position or rotation deviation or the mean reprojection
     # error exceeds these.
     check_position_mm: float = Field(default=3.0, gt=0, le=100)

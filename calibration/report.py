@@ -42,16 +42,36 @@ def summary_line(q: Quality) -> str:
             f"reprojection {px.mean:.3f} px mean, {px.max:.3f} max")
 
 
+def uncertainty_lines(sol: Solution) -> list[str]:
+    u = sol.uncertainty
+    if u is None:
+        return []
+    p, r = u.position_mm, u.rotation_deg
+    return [f"uncertainty (1 sd, camera axes x right / y down / z optical axis, from the reprojection Jacobian at "
+            f"{u.sigma_px:.2f} px corner noise): position {p[0]:.2f} / {p[1]:.2f} / {p[2]:.2f} mm, "
+            f"rotation {r[0]:.3f} / {r[1]:.3f} / {r[2]:.3f} deg; weakest direction {u.weakest_position_mm:.2f} mm"]
+
+
 def solution_lines(sol: Solution, cfg: CalibrationConfig, total: int) -> list[str]:
     x_key, z_key = KEYS[sol.setup]
     how = f"{sol.method} + reprojection refinement" if sol.refined else sol.method
+    if sol.refinement_run and not sol.refined:
+        how += " (closed form kept: the refinement predicts left-out images worse)"
     lines = [f"{how} ({sol.setup}): {len(sol.used)} of {total} samples used"]
     lines += residual_table(sol.quality, cfg)
-    if sol.refined and sol.linear_quality is not None and sol.X_linear is not None:
-        dp = 1000 * float(np.linalg.norm(sol.X[:3, 3] - sol.X_linear[:3, 3]))
-        dr = np.rad2deg(rotation_angle(sol.X[:3, :3], sol.X_linear[:3, :3]))
-        lines.append(f"{sol.method} alone (closed form): {summary_line(sol.linear_quality)}; the refinement moved "
-                     f"{x_key} by {dp:.2f} mm, {dr:.3f} deg")
+    if sol.refinement_run and sol.X_refined is not None and sol.X_linear is not None and sol.linear_quality is not None:
+        dp = 1000 * float(np.linalg.norm(sol.X_refined[:3, 3] - sol.X_linear[:3, 3]))
+        dr = np.rad2deg(rotation_angle(sol.X_refined[:3, :3], sol.X_linear[:3, :3]))
+        other = sol.linear_quality if sol.refined else sol.refined_quality
+        name = f"{sol.method} alone (closed form)" if sol.refined else "refined (not kept)"
+        if other is not None:
+            lines.append(f"{name}: {summary_line(other)}; the refinement moved {x_key} by {dp:.2f} mm, {dr:.3f} deg")
+    if sol.held_out is not None:
+        h = sol.held_out
+        ref = "" if h.refined_px is None else f", refined {h.refined_px:.3f} px"
+        lines.append(f"held-out corner error ({h.folds}-fold, images left out of the solve): closed form "
+                     f"{h.closed_form_px:.3f} px{ref}; written: {'refined' if sol.refined else 'closed form'}")
+    lines += uncertainty_lines(sol)
     for stem, why in sol.rejected:
         lines.append(f"left out: sample {stem}: {why}")
     d = sol.diversity
@@ -62,31 +82,39 @@ def solution_lines(sol: Solution, cfg: CalibrationConfig, total: int) -> list[st
     return lines
 
 
-def _row(name: str, X: Mat4, q: Quality, ref: Mat4, used: int) -> str:
+def _row(name: str, X: Mat4, q: Quality, ref: Mat4, used: int, held_px: float | None) -> str:
     t = X[:3, 3]
     ang = np.rad2deg(rotation_angle(X[:3, :3], np.eye(3)))
     dp = 1000 * float(np.linalg.norm(X[:3, 3] - ref[:3, 3]))
     dr = np.rad2deg(rotation_angle(X[:3, :3], ref[:3, :3]))
-    return (f"{name:<20} {t[0]:+8.4f} {t[1]:+8.4f} {t[2]:+8.4f} {ang:8.3f} {dp:10.3f} {dr:8.4f} "
+    held = "-" if held_px is None else f"{held_px:.3f}"
+    return (f"{name:<22} {t[0]:+8.4f} {t[1]:+8.4f} {t[2]:+8.4f} {ang:8.3f} {dp:10.3f} {dr:8.4f} "
             f"{q.position.mean:8.3f} /{q.position.max:8.3f} {q.rotation.mean:7.4f} /{q.rotation.max:7.4f} "
-            f"{q.reprojection.mean:8.3f} /{q.reprojection.max:8.3f} {used:5d}")
+            f"{q.reprojection.mean:8.3f} /{q.reprojection.max:8.3f} {held:>9} {used:5d}")
 
 
 def methods_table(solutions: Sequence[Solution], chosen: Solution,
                   raw_tsai: tuple[Mat4, Quality] | None = None) -> list[str]:
-    """Every method side by side: its closed-form answer and (when refined) the refined one;
-    distances are to the written result."""
+    """Every method side by side: its closed-form answer and (when refined) the refined one, with
+    their held-out corner errors; ``*`` marks the answer each method keeps; distances are to the
+    written result."""
     x_key = KEYS[chosen.setup][0]
-    head = (f"{'method':<20} {'x m':>8} {'y m':>8} {'z m':>8} {'rot deg':>8} {'d mm':>10} {'d deg':>8} "
-            f"{'pos mm mean/max':>17} {'rot deg mean/max':>16} {'reproj px mean/max':>18} {'used':>5}")
-    lines = [f"{x_key} by every method (d: distance to the written result)", head]
+    head = (f"{'method':<22} {'x m':>8} {'y m':>8} {'z m':>8} {'rot deg':>8} {'d mm':>10} {'d deg':>8} "
+            f"{'pos mm mean/max':>17} {'rot deg mean/max':>16} {'reproj px mean/max':>18} {'held-out':>9} {'used':>5}")
+    lines = [f"{x_key} by every method (d: distance to the written result; held-out: RMS px of the corners "
+             f"of images left out of the solve, k-fold; *: the answer the method keeps)", head]
     for s in solutions:
+        h = s.held_out
         if s.X_linear is not None and s.linear_quality is not None:
-            lines.append(_row(f"{s.method}", s.X_linear, s.linear_quality, chosen.X, len(s.used)))
-        if s.refined:
-            lines.append(_row(f"{s.method} + refined", s.X, s.quality, chosen.X, len(s.used)))
+            mark = "" if s.refined else " *"
+            lines.append(_row(f"{s.method}{mark}", s.X_linear, s.linear_quality, chosen.X, len(s.used),
+                              None if h is None else h.closed_form_px))
+        if s.refinement_run and s.X_refined is not None and s.refined_quality is not None:
+            mark = " *" if s.refined else ""
+            lines.append(_row(f"{s.method} + refined{mark}", s.X_refined, s.refined_quality, chosen.X, len(s.used),
+                              None if h is None else h.refined_px))
     if raw_tsai is not None:
-        lines.append(_row("tsai raw OpenCV", raw_tsai[0], raw_tsai[1], chosen.X, len(raw_tsai[1].samples)))
+        lines.append(_row("tsai raw OpenCV", raw_tsai[0], raw_tsai[1], chosen.X, len(raw_tsai[1].samples), None))
     return lines
 
 

@@ -3,7 +3,10 @@
 Keys: ``setup, method, camera, T_base_cam`` (eye-to-hand) or ``T_tcp_cam`` (eye-in-hand),
 ``T_tcp_board`` or ``T_base_board``, ``residuals: {position_mm, rotation_deg, reprojection_px:
 {mean, max}}, samples_used, samples_rejected, created`` and the intrinsics ``K, dist, width,
-height`` the solve used (the RealSense factory values), so an eye-to-hand file is also a camera
+height`` the solve used, ``held_out: {folds, closed_form_px, refined_px, written}`` (the k-fold
+corner error of images left out of the solve, for the closed form and the refined answer, and
+which was written), ``uncertainty: {frame, sigma_px, position_mm: [x, y, z], rotation_deg: [x, y, z],
+weakest_position_mm, weakest_direction}`` (one standard deviation along the camera axes) (the RealSense factory values), so an eye-to-hand file is also a camera
 calibration file for ``cameras.views[].calibration`` (``load_calibration`` reads K, dist, width,
 height and T_base_cam and ignores the rest).
 """
@@ -56,10 +59,15 @@ def result_dict(sol: Solution, intr: Intrinsics, camera: str, samples_dir: str) 
         "height": intr.height,
         "refined": sol.refined,
         "residuals": sol.quality.to_dict(),
+        **({"held_out": {**sol.held_out.to_dict(), "written": "refined" if sol.refined else "closed_form"}}
+           if sol.held_out else {}),
+        **({"uncertainty": sol.uncertainty.to_dict()} if sol.uncertainty else {}),
         "samples_used": [int(s) for s in sol.used],
         "samples_rejected": [{"sample": int(s), "why": w} for s, w in sol.rejected],
         "warnings": list(sol.warnings),
         **({"linear_residuals": sol.linear_quality.to_dict()} if sol.refined and sol.linear_quality else {}),
+        **({"refined_residuals": sol.refined_quality.to_dict()}
+           if sol.refinement_run and not sol.refined and sol.refined_quality else {}),
         "samples_dir": samples_dir,
         "created": dt.datetime.now(dt.timezone.utc).replace(microsecond=0).isoformat(),
     }

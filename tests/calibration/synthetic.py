@@ -8,6 +8,9 @@ Scenes (base frame: x forward, y left, z up, as on a UR5 on a table):
 - eye-to-hand: a camera on a tripod at y = +1 m looking back along -y at the robot, tilted down,
   so the rotation of ``T_base_cam`` is near 180 deg (the case where Tsai's parameterisation is
   singular); the board is fixed to the gripper.
+- eye-to-hand from the side (``eye_to_hand_side``, issue 17): a 1280 x 720 camera 1.2 m from the
+  board, beside the workspace and looking across it (a rotation of 137 deg), a 6 x 8 board 5 cm in
+  front of the flange, the poses of ``--auto``.
 - eye-in-hand: a camera on the wrist, the board lying on the table.
 """
 
@@ -56,13 +59,15 @@ def transform(rotvec_deg: NDArray | list[float], t: NDArray | list[float]) -> ND
 
 def render(T_cam_board: NDArray, spec: BoardSpec = BOARD, K: NDArray = K_D435, *, corner_noise_px: float = 0.0,
            blur_sigma: float = 0.0, grey_noise: float = 0.0, rng: np.random.Generator | None = None,
-           background: int = 110) -> NDArray[np.uint8]:
+           background: int = 110, size: tuple[int, int] = (WIDTH, HEIGHT)) -> NDArray[np.uint8]:
     """BGR image of the board seen from the camera through ``T_cam_board``.
 
     ``corner_noise_px``: each chessboard corner is displaced by N(0, sigma^2) px on each axis (a
     smooth local warp, one Gaussian bump per corner, so the detector sees a moved corner);
-    ``blur_sigma``: Gaussian blur (px); ``grey_noise``: Gaussian intensity noise (grey levels).
+    ``blur_sigma``: Gaussian blur (px); ``grey_noise``: Gaussian intensity noise (grey levels);
+    ``size``: (width, height) of the image.
     """
+    width, height = size
     rng = rng or np.random.default_rng(0)
     margin = PX_PER_SQUARE // 2
     src = board_image(spec, PX_PER_SQUARE, margin)
@@ -73,9 +78,9 @@ def render(T_cam_board: NDArray, spec: BoardSpec = BOARD, K: NDArray = K_D435, *
     # Low-res pixel centre u <-> high-res coordinate s (u + 0.5) - 0.5.
     S = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0.0, 0.0, 1.0]])
     H = S @ K @ np.column_stack([T_cam_board[:3, 0], T_cam_board[:3, 1], T_cam_board[:3, 3]]) @ M
-    big = cv2.warpPerspective(src, H, (WIDTH * s, HEIGHT * s), flags=cv2.INTER_LINEAR,
+    big = cv2.warpPerspective(src, H, (width * s, height * s), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=background)
-    img = cv2.resize(big, (WIDTH, HEIGHT), interpolation=cv2.INTER_AREA).astype(np.float32)
+    img = cv2.resize(big, (width, height), interpolation=cv2.INTER_AREA).astype(np.float32)
     if corner_noise_px > 0:
         corners = np.array([[i * spec.square_m, j * spec.square_m, 0.0] for j in range(1, spec.squares_y)
                             for i in range(1, spec.squares_x)])
@@ -83,13 +88,19 @@ def render(T_cam_board: NDArray, spec: BoardSpec = BOARD, K: NDArray = K_D435, *
         pc = pc[:, :2] / pc[:, 2:]
         offsets = rng.normal(0.0, corner_noise_px, pc.shape)
         sigma = 0.2 * K[0, 0] * spec.square_m / float(np.median(corners @ T_cam_board[2, :3] + T_cam_board[2, 3]))
-        yy, xx = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float32)
+        yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
         dx = np.zeros_like(xx)
         dy = np.zeros_like(yy)
+        r = int(np.ceil(5.0 * sigma))  # the bump is below 4e-6 of its peak outside 5 sigma
         for (u, v), (ou, ov) in zip(pc, offsets):
-            w = np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2.0 * sigma**2))
-            dx += w * ou
-            dy += w * ov
+            u0, u1 = max(0, int(u) - r), min(width, int(u) + r + 1)
+            v0, v1 = max(0, int(v) - r), min(height, int(v) + r + 1)
+            if u0 >= u1 or v0 >= v1:
+                continue
+            win = (slice(v0, v1), slice(u0, u1))
+            w = np.exp(-((xx[win] - u) ** 2 + (yy[win] - v) ** 2) / (2.0 * sigma**2))
+            dx[win] += w * ou
+            dy[win] += w * ov
         # output(x) = input(x - d): the content near corner k moves by its offset.
         img = cv2.remap(img, xx - dx, yy - dy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
     if blur_sigma > 0:
@@ -108,6 +119,7 @@ class Dataset:
     Y: NDArray  # T_tcp_board (eye-to-hand) or T_base_board (eye-in-hand)
     spec: BoardSpec = BOARD
     K: NDArray = field(default_factory=lambda: K_D435.copy())
+    size: tuple[int, int] = (WIDTH, HEIGHT)  # image width, height (px)
 
 
 def _perturbations(n: int, rng: np.random.Generator, max_rot_deg: float, max_t_m: float,
@@ -150,6 +162,58 @@ def eye_to_hand(n: int = 20, *, seed: int = 1, axes: str = "xyz", max_rot_deg: f
     return Dataset("eye-to-hand", poses, views, X, Y)
 
 
+# The side camera of issue 17 (the paper's cell): a 1280 x 720 stream at f = 910 px, no distortion,
+# and the 6 x 8 board of 30 mm squares with 22 mm DICT_5X5_100 markers.
+SIDE_SIZE = (1280, 720)
+K_SIDE = np.array([[910.0, 0.0, 640.0], [0.0, 910.0, 360.0], [0.0, 0.0, 1.0]])
+BOARD_SIDE = BoardSpec("charuco", 6, 8, 0.03, 0.022, "DICT_5X5_100")
+
+
+def _side_camera(board_centre: NDArray, distance_m: float, elevation_deg: float, rotation_deg: float) -> NDArray:
+    """A tripod camera ``distance_m`` from ``board_centre``, raised by ``elevation_deg``, looking at
+    it from the +x/+y quadrant at the azimuth where ``T_base_cam`` turns by ``rotation_deg``."""
+    from scipy.optimize import brentq
+
+    from handover.geometry import rotation_angle
+
+    e = np.deg2rad(elevation_deg)
+
+    def cam(az: float) -> NDArray:
+        eye = board_centre + distance_m * np.array([np.sin(az) * np.cos(e), np.cos(az) * np.cos(e), np.sin(e)])
+        return look_at(eye, board_centre)
+
+    # Azimuth 0 (looking along -y) is the 180 deg case; the angle falls as the camera swings towards +x.
+    az = brentq(lambda a: np.rad2deg(rotation_angle(cam(a)[:3, :3], np.eye(3))) - rotation_deg, 1e-3, np.pi / 2)
+    return cam(az)
+
+
+def eye_to_hand_side(n: int = 20, *, seed: int = 1, distance_m: float = 1.2, rotation_deg: float = 137.0) -> Dataset:
+    """Issue 17's cell: a tripod camera beside the workspace, ``distance_m`` from the board, looking
+    across it (``T_base_cam`` turned by ``rotation_deg``); the 6 x 8 board 5 cm in front of the
+    flange; ``n`` poses of the ``--auto`` pose set (``calibration.poses``, the default 25 deg and
+    0.1 m) around a start pose that faces the board to the camera. ``seed`` moves the start pose
+    (a few cm, a few deg) and the board's mount."""
+    from calibration.config import CalibrationConfig
+    from calibration.poses import generate_poses
+
+    rng = np.random.default_rng(seed)
+    spec = BOARD_SIDE
+    centre_base = np.array([0.45, 0.0, 0.30]) + rng.uniform(-0.04, 0.04, 3)
+    X = _side_camera(centre_base, distance_m, 10.0, rotation_deg)
+    # T_tcp_board: the printed face 5 cm out along the tool z (so the board's z, into it, is -z_tcp),
+    # centred on the flange to within a centimetre, turned about the tool axis as it happened to be screwed on.
+    Y = transform([180.0, 0.0, 0.0], [0.0, 0.0, 0.05])
+    Y = Y @ transform([*rng.uniform(-3, 3, 2), rng.uniform(-180, 180)], [0.0, 0.0, 0.0])
+    Y[:3, 3] -= Y[:3, :3] @ (spec.centre_m() + np.append(rng.uniform(-0.01, 0.01, 2), 0.0))
+    # Start: the board squarely facing the camera, tilted by a few degrees.
+    T_cam_board0 = transform(rng.uniform(-8, 8, 3), [0.0, 0.0, 0.0])
+    T_cam_board0[:3, 3] = np.array([0.0, 0.0, distance_m]) - T_cam_board0[:3, :3] @ spec.centre_m()
+    T_base_tcp0 = X @ T_cam_board0 @ invert(Y)
+    poses = generate_poses(T_base_tcp0, CalibrationConfig(auto_poses=max(15, n)))[:n]
+    views = [invert(X) @ T @ Y for T in poses]
+    return Dataset("eye-to-hand", poses, views, X, Y, spec, K_SIDE.copy(), SIDE_SIZE)
+
+
 def eye_in_hand(n: int = 20, *, seed: int = 2) -> Dataset:
     """Camera on the wrist, 9 cm off the TCP and turned; board on the table, seen from 0.45 m."""
     rng = np.random.default_rng(seed)
@@ -180,12 +244,12 @@ def write_dataset(ds: Dataset, out: Path, *, corner_noise_px: float = 0.0, blur_
     rng = np.random.default_rng(seed)
     (out / "samples").mkdir(parents=True, exist_ok=True)
     (out / "board.yaml").write_text(yaml.safe_dump(ds.spec.to_dict(), sort_keys=False), encoding="utf-8")
-    (out / "camera.yaml").write_text(yaml.safe_dump({"K": ds.K.tolist(), "dist": [0.0] * 5, "width": WIDTH,
-                                                     "height": HEIGHT, "name": "left"}, sort_keys=False),
+    (out / "camera.yaml").write_text(yaml.safe_dump({"K": ds.K.tolist(), "dist": [0.0] * 5, "width": ds.size[0],
+                                                     "height": ds.size[1], "name": "left"}, sort_keys=False),
                                      encoding="utf-8")
     for i, (T, V) in enumerate(zip(ds.T_base_tcp, ds.T_cam_board)):
         img = render(V, ds.spec, ds.K, corner_noise_px=corner_noise_px, blur_sigma=blur_sigma,
-                     grey_noise=grey_noise, rng=rng)
+                     grey_noise=grey_noise, rng=rng, size=ds.size)
         cv2.imwrite(str(out / "samples" / f"{i:03d}.{ext}"), img)
         (out / "samples" / f"{i:03d}.json").write_text(json.dumps({"tcp_pose": vector_from_pose(T).tolist()}),
                                                        encoding="utf-8")
