@@ -14,7 +14,7 @@ from calibration.dataset import Sample, SampleFolder
 from calibration.quality import Diversity, Quality, SampleResidual, evaluate, motion_diversity
 from calibration.holdout import HeldOut, kfold
 from calibration.solver import Setup, SolveError, opencv_inputs, refine, solve_handeye
-from calibration.uncertainty import Candidate, Uncertainty, advice, estimate
+from calibration.uncertainty import Candidate, Uncertainty, advice, auto_advice, bootstrap, estimate
 from handover.errors import InputError
 from handover.types import Mat4, invert
 
@@ -199,11 +199,12 @@ def _weak_warning(u: Uncertainty, tips: Sequence[Candidate], cfg: CalibrationCon
     d = u.weakest_direction
     orbit = (" - the camera shifting sideways while turning back onto the board (an orbit about it), which a "
              "far, small board barely shows" if u.correlation > 0.9 else "")
-    tip = "; ".join(f"{c.what} (predicted {c.weakest_position_mm:.2f} mm, {c.max_rotation_deg:.3f} deg)" for c in tips)
-    return (f"the camera's pose is weakly determined (one standard deviation along the camera axes: {what}; "
+    tip = "; or ".join(f"{c.what} (predicted weakest sd {c.weakest_position_mm:.2f} mm, {c.max_rotation_deg:.3f} deg)"
+                       for c in tips)
+    return (f"the camera's pose is weakly determined (one standard deviation along the camera axes, by {u.source}: {what}; "
             f"limits calibration.warn_position_sd_mm {cfg.warn_position_sd_mm}, warn_rotation_sd_deg "
             f"{cfg.warn_rotation_sd_deg}); the weakest direction is [{d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}] in the "
-            f"camera frame at {u.weakest_position_mm:.2f} mm{orbit}. To pin it down add: {tip or 'poses spread further'}")
+            f"camera frame at {u.weakest_position_mm:.2f} mm{orbit}. To pin it down: {tip or 'spread the poses further'}")
 
 
 def solve_detections(det: Detections, folder: SampleFolder, setup: Setup, method: str,
@@ -232,11 +233,17 @@ def solve_detections(det: Detections, folder: SampleFolder, setup: Setup, method
                         f"closed form ({held.refined_px:.3f} px against {held.closed_form_px:.3f} px, {held.folds}-fold)")
     G = opencv_inputs(poses, setup)
     u, info = estimate(X, q.Z, G, [v.object_points for v in views], [v.image_points for v in views], intr.K, intr.dist)
+    if not use_refined:  # the Jacobian describes the least-squares fit, not a closed-form answer
+        u = bootstrap(X, lambda idx: solve_handeye([poses[i] for i in idx], [views[i].T_cam_board for i in idx],
+                                                   setup, method), len(items), u.sigma_px)
     tips: tuple[Candidate, ...] = ()
     if max(u.position_mm) > cfg.warn_position_sd_mm or max(u.rotation_deg) > cfg.warn_rotation_sd_deg:
         Vs = [invert(X) @ invert(g) @ q.Z for g in G]
-        tips = tuple(advice(u, info, X, q.Z, Vs, setup, folder.board, intr.K, intr.dist, (intr.width, intr.height),
-                            cfg.warn_position_sd_mm))
+        size = (intr.width, intr.height)
+        tips = tuple(advice(u, info, X, q.Z, Vs, setup, folder.board, intr.K, intr.dist, size, cfg.warn_position_sd_mm))
+        again = auto_advice(X, q.Z, poses, setup, folder.board, intr.K, intr.dist, size, u.sigma_px, cfg,
+                            cfg.warn_position_sd_mm)
+        tips += (again,) if again else ()
         w = _weak_warning(u, tips, cfg, setup)
         if w:
             warnings.append(w)

@@ -47,9 +47,10 @@ def uncertainty_lines(sol: Solution) -> list[str]:
     if u is None:
         return []
     p, r = u.position_mm, u.rotation_deg
-    return [f"uncertainty (1 sd, camera axes x right / y down / z optical axis, from the reprojection Jacobian at "
-            f"{u.sigma_px:.2f} px corner noise): position {p[0]:.2f} / {p[1]:.2f} / {p[2]:.2f} mm, "
-            f"rotation {r[0]:.3f} / {r[1]:.3f} / {r[2]:.3f} deg; weakest direction {u.weakest_position_mm:.2f} mm"]
+    src = f"the reprojection Jacobian at {u.sigma_px:.2f} px corner noise" if u.source.startswith("reprojection") \
+        else u.source
+    return [f"uncertainty (1 sd, camera axes x right / y down / z optical axis, from {src}): "
+            f"position {p[0]:.2f} / {p[1]:.2f} / {p[2]:.2f} mm, rotation {r[0]:.3f} / {r[1]:.3f} / {r[2]:.3f} deg; weakest direction {u.weakest_position_mm:.2f} mm"]
 
 
 def solution_lines(sol: Solution, cfg: CalibrationConfig, total: int) -> list[str]:

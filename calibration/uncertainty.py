@@ -7,7 +7,8 @@ The refinement's model (``solver.refine``): corner ``k`` of image ``i`` is seen 
 camera's axes (x right, y down, z the optical axis) and shifts of its centre along them. The
 covariance of ``p`` is ``s^2 (J^T J)^-1`` (``s``: the RMS corner residual), its first six entries
 the camera's; this is what 0.3 px of corner noise leaves of the answer, not robot or model errors
-(the k-fold held-out error of ``holdout`` sees those).
+(the k-fold held-out error of ``holdout`` sees those). A closed-form answer is not that fit, so
+its spread comes from a bootstrap over the samples instead (``bootstrap``).
 
 A tripod camera far from a small board has one weak direction: shifting the camera sideways
 while turning it back onto the board (an orbit about the board) changes the image very little.
@@ -19,8 +20,9 @@ reduce the weak standard deviation most.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,9 +31,18 @@ from scipy.spatial.transform import Rotation
 from calibration.board import BoardSpec, project
 from handover.types import Mat4, invert
 
+if TYPE_CHECKING:
+    from calibration.config import CalibrationConfig
+
 logger = logging.getLogger(__name__)
 
 AXES = ("x", "y", "z")
+# Resamples of a closed-form answer's bootstrap (a closed-form solve takes about a millisecond).
+BOOTSTRAP_REPS = 200
+# Wider --auto translations tried by ``auto_advice`` (calibration.translation_m allows up to 0.3 m),
+# and the share of the planned views that must show the whole board.
+TRANSLATIONS_M = (0.15, 0.2, 0.25, 0.3)
+VISIBLE_SHARE = 0.8
 # Central-difference step of the numerical Jacobian (rad and m): the model is smooth at this scale.
 STEP = 1e-6
 # Candidate views for the advice: the board turned this much further than the samples already are.
@@ -81,9 +92,11 @@ class Uncertainty:
     weakest_position_mm: float  # along the worst-determined direction (the largest eigenvalue)
     weakest_direction: tuple[float, float, float]  # that direction, camera frame (unit)
     correlation: float  # the largest |correlation| between a position and a rotation axis
+    source: str = "reprojection Jacobian"
 
     def to_dict(self) -> dict[str, object]:
-        return {"frame": "camera (x right, y down, z optical axis)", "sigma_px": round(float(self.sigma_px), 4),
+        return {"frame": "camera (x right, y down, z optical axis)", "source": self.source,
+                "sigma_px": round(float(self.sigma_px), 4),
                 "position_mm": [round(float(v), 4) for v in self.position_mm],
                 "rotation_deg": [round(float(v), 5) for v in self.rotation_deg],
                 "weakest_position_mm": round(float(self.weakest_position_mm), 4),
@@ -95,7 +108,7 @@ def covariance(J: NDArray[np.float64], sigma_px: float) -> NDArray[np.float64]:
     return sigma_px**2 * np.linalg.pinv(J.T @ J, rcond=1e-12)
 
 
-def summarise(C: NDArray[np.float64], sigma_px: float) -> Uncertainty:
+def summarise(C: NDArray[np.float64], sigma_px: float, source: str = "reprojection Jacobian") -> Uncertainty:
     sd = np.sqrt(np.maximum(np.diag(C)[:6], 0.0))
     w, V = np.linalg.eigh(C[3:6, 3:6])
     corr = C[:6, :6] / np.sqrt(np.outer(np.diag(C)[:6], np.diag(C)[:6]) + 1e-300)
@@ -103,7 +116,31 @@ def summarise(C: NDArray[np.float64], sigma_px: float) -> Uncertainty:
     return Uncertainty(tuple(float(v) for v in 1000.0 * sd[3:6]),  # type: ignore[arg-type]
                        tuple(float(v) for v in np.rad2deg(sd[:3])), float(sigma_px),  # type: ignore[arg-type]
                        1000.0 * float(np.sqrt(max(w[-1], 0.0))), tuple(float(v) for v in d),  # type: ignore[arg-type]
-                       float(np.max(np.abs(corr[:3, 3:6]))))
+                       float(np.max(np.abs(corr[:3, 3:6]))), source)
+
+
+def bootstrap(X: Mat4, solve: Callable[[Sequence[int]], Mat4], n: int, sigma_px: float, *,
+              reps: int = BOOTSTRAP_REPS, seed: int = 0) -> Uncertainty:
+    """The spread of ``solve`` over resamples (with replacement) of the ``n`` samples, as a right
+    perturbation of ``X``: for a closed-form answer, which the Jacobian does not describe (it is not
+    the least-squares fit of the corners). ``solve`` may raise ``SolveError`` (that resample is skipped)."""
+    from calibration.solver import SolveError
+
+    rng = np.random.default_rng(seed)
+    X_inv = invert(X)
+    e = []
+    for _ in range(reps):
+        idx = rng.integers(0, n, n)
+        if len(set(idx.tolist())) < 3:
+            continue
+        try:
+            E = X_inv @ solve(idx.tolist())
+        except SolveError:
+            continue
+        e.append(np.concatenate([Rotation.from_matrix(E[:3, :3]).as_rotvec(), E[:3, 3]]))
+    C = np.full((12, 12), 0.0)
+    C[:6, :6] = np.cov(np.array(e).T) if len(e) > 6 else np.diag(np.full(6, np.inf))
+    return summarise(C, sigma_px, f"bootstrap over samples ({len(e)} resamples)")
 
 
 def estimate(X: Mat4, Z: Mat4, G: Sequence[Mat4], object_points: Sequence[NDArray[np.float64]],
@@ -174,6 +211,34 @@ def _closer(V: Mat4, spec: BoardSpec, factor: float) -> Mat4:
     return out
 
 
+def auto_advice(X: Mat4, Z: Mat4, T_base_tcp: Sequence[Mat4], setup: str, spec: BoardSpec, K: NDArray[np.float64],
+                dist: NDArray[np.float64], size: tuple[int, int], sigma_px: float, cfg: "CalibrationConfig",
+                target_mm: float) -> Candidate | None:
+    """The ``--auto`` pose set again, around the samples' mean pose, with a wider
+    ``calibration.translation_m``: the smallest that brings the weakest direction under
+    ``target_mm`` (or the widest tried), None when none helps or keeps the board in view."""
+    from calibration.poses import generate_poses
+    from calibration.quality import mean_pose
+    from calibration.solver import opencv_inputs
+
+    start = mean_pose(T_base_tcp, np.zeros(3))
+    best: Candidate | None = None
+    for t in TRANSLATIONS_M:
+        if t <= cfg.translation_m + 1e-9:
+            continue
+        poses = generate_poses(start, cfg.model_copy(update={"translation_m": t, "auto_poses": max(15, len(T_base_tcp))}))
+        views = [invert(X) @ invert(g) @ Z for g in opencv_inputs(poses, setup)]
+        if sum(visible(V, spec, K, dist, size) for V in views) < VISIBLE_SHARE * len(views):
+            break
+        after = _with(np.zeros((12, 12)), X, Z, views, spec, K, dist, sigma_px, 1)
+        best = Candidate(f"capture again with --auto and calibration.translation_m {t:g} (now {cfg.translation_m:g}), "
+                         f"which moves the board further along the line of sight", after.weakest_position_mm,
+                         max(after.rotation_deg))
+        if after.weakest_position_mm <= target_mm:
+            break
+    return best
+
+
 def _axis_words(setup: str, Z: Mat4, axis_board: NDArray[np.float64]) -> str:
     if setup == "eye-to-hand":  # Z = T_tcp_board: name the tool axis the board axis lies along
         a = Z[:3, :3] @ axis_board
@@ -200,7 +265,7 @@ def advice(u: Uncertainty, info: NDArray[np.float64], X: Mat4, Z: Mat4, views: S
             if not visible(V, spec, K, dist, size):
                 continue
             after = _with(info, X, Z, [V], spec, K, dist, u.sigma_px, CANDIDATE_WEIGHT)
-            out.append(Candidate(f"{CANDIDATE_WEIGHT} samples with the board turned {sign * np.rad2deg(angle):+.0f} deg "
+            out.append(Candidate(f"add {CANDIDATE_WEIGHT} samples with the board turned {sign * np.rad2deg(angle):+.0f} deg "
                                  f"about {_axis_words(setup, Z, axis)}", after.weakest_position_mm, max(after.rotation_deg)))
     spread_m = np.std([V[:3, :3] @ spec.centre_m() + V[:3, 3] for V in views], axis=0)
     for k in range(3):
@@ -213,7 +278,7 @@ def advice(u: Uncertainty, info: NDArray[np.float64], X: Mat4, Z: Mat4, views: S
             after = _with(info, X, Z, [V], spec, K, dist, u.sigma_px, CANDIDATE_WEIGHT)
             where = ("towards the camera" if sign < 0 else "away from the camera") if k == 2 else \
                 (("right" if sign > 0 else "left") if k == 0 else ("down" if sign > 0 else "up")) + " in the image"
-            out.append(Candidate(f"{CANDIDATE_WEIGHT} samples with the board moved {100 * shift:.0f} cm {where}",
+            out.append(Candidate(f"add {CANDIDATE_WEIGHT} samples with the board moved {100 * shift:.0f} cm {where}",
                                  after.weakest_position_mm, max(after.rotation_deg)))
     out.sort(key=lambda c: c.weakest_position_mm)
     out = out[:2]
@@ -224,7 +289,7 @@ def advice(u: Uncertainty, info: NDArray[np.float64], X: Mat4, Z: Mat4, views: S
             break
         after = _with(np.zeros((12, 12)), X, Z, moved, spec, K, dist, u.sigma_px, 1)
         if after.weakest_position_mm <= target_mm or factor == 0.4:
-            out.append(Candidate(f"the same poses with the board at {factor * here:.2f} m from the camera "
+            out.append(Candidate(f"capture the same poses with the board at {factor * here:.2f} m from the camera "
                                  f"(now {here:.2f} m)", after.weakest_position_mm, max(after.rotation_deg)))
             break
     return out

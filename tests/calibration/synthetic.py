@@ -187,11 +187,12 @@ def _side_camera(board_centre: NDArray, distance_m: float, elevation_deg: float,
     return cam(az)
 
 
-def eye_to_hand_side(n: int = 20, *, seed: int = 1, distance_m: float = 1.2, rotation_deg: float = 137.0) -> Dataset:
+def eye_to_hand_side(n: int = 20, *, seed: int = 1, distance_m: float = 1.2, rotation_deg: float = 137.0,
+                     translation_m: float = 0.10) -> Dataset:
     """Issue 17's cell: a tripod camera beside the workspace, ``distance_m`` from the board, looking
     across it (``T_base_cam`` turned by ``rotation_deg``); the 6 x 8 board 5 cm in front of the
-    flange; ``n`` poses of the ``--auto`` pose set (``calibration.poses``, the default 25 deg and
-    0.1 m) around a start pose that faces the board to the camera. ``seed`` moves the start pose
+    flange; ``n`` poses of the ``--auto`` pose set (``calibration.poses``: the default 25 deg, and
+    shifts up to ``translation_m``, by default the default 0.1 m) around a start pose that faces the board to the camera. ``seed`` moves the start pose
     (a few cm, a few deg) and the board's mount."""
     from calibration.config import CalibrationConfig
     from calibration.poses import generate_poses
@@ -209,7 +210,7 @@ def eye_to_hand_side(n: int = 20, *, seed: int = 1, distance_m: float = 1.2, rot
     T_cam_board0 = transform(rng.uniform(-8, 8, 3), [0.0, 0.0, 0.0])
     T_cam_board0[:3, 3] = np.array([0.0, 0.0, distance_m]) - T_cam_board0[:3, :3] @ spec.centre_m()
     T_base_tcp0 = X @ T_cam_board0 @ invert(Y)
-    poses = generate_poses(T_base_tcp0, CalibrationConfig(auto_poses=max(15, n)))[:n]
+    poses = generate_poses(T_base_tcp0, CalibrationConfig(auto_poses=max(15, n), translation_m=translation_m))[:n]
     views = [invert(X) @ T @ Y for T in poses]
     return Dataset("eye-to-hand", poses, views, X, Y, spec, K_SIDE.copy(), SIDE_SIZE)
 
