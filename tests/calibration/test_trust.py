@@ -16,7 +16,6 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 import calibration.pipeline
-from calibration import uncertainty
 from calibration.board import project
 from calibration.config import CalibrationConfig
 from calibration.dataset import load_folder
@@ -98,7 +97,12 @@ def test_a_refinement_that_predicts_worse_is_not_written(e2h_dir: Path, e2h: Dat
         return Xr @ shift, Zr
 
     monkeypatch.setattr(calibration.pipeline, "refine", wrong)
-    monkeypatch.setattr("calibration.holdout.refine", wrong, raising=False)
+    try:  # the held-out folds refine too (the module is new with the guard)
+        import calibration.holdout as holdout
+    except ImportError:
+        pass
+    else:
+        monkeypatch.setattr(holdout, "refine", wrong)
     out = tmp_path / "guarded.yaml"
     rc, stdout, err = solve(capsys, str(e2h_dir), "--out", str(out))
     assert rc == 0, err
@@ -137,6 +141,7 @@ def _exact_views(ds: Dataset, grid: np.ndarray, rng: np.random.Generator, noise_
 def test_the_stated_uncertainty_matches_the_spread_of_the_answers(side: Dataset) -> None:
     # Monte Carlo on exact corners plus 0.3 px noise: the refinement's errors, normalised by the
     # covariance solve states, have the spread of a 6-dof chi-square (mean 1 per dof).
+    from calibration import uncertainty
     grid = uncertainty._grid(side.spec)
     G = opencv_inputs(side.T_base_tcp, "eye-to-hand")
     rng = np.random.default_rng(3)
@@ -153,6 +158,7 @@ def test_the_stated_uncertainty_matches_the_spread_of_the_answers(side: Dataset)
 
 
 def test_the_advice_shrinks_the_weak_direction_as_predicted(side: Dataset) -> None:
+    from calibration import uncertainty
     grid = uncertainty._grid(side.spec)
     G = opencv_inputs(side.T_base_tcp, "eye-to-hand")
     img = _exact_views(side, grid, np.random.default_rng(4), 0.3)
