@@ -59,7 +59,8 @@ def _sq_errors(X: Mat4, Z: Mat4, G: Sequence[Mat4], views: Sequence[BoardView], 
 
 
 def fit(T_base_tcp: Sequence[Mat4], views: Sequence[BoardView], setup: Setup, method: str, K: NDArray[np.float64],
-        dist: NDArray[np.float64], centre: NDArray[np.float64], with_refinement: bool) -> tuple[tuple[Mat4, Mat4], tuple[Mat4, Mat4] | None]:
+        dist: NDArray[np.float64], centre: NDArray[np.float64],
+        with_refinement: bool) -> tuple[tuple[Mat4, Mat4], tuple[Mat4, Mat4] | None]:
     """(closed-form X, Z) and, with ``with_refinement``, the refined (X, Z). Raises ``SolveError``."""
     G = opencv_inputs(T_base_tcp, setup)
     X = solve_handeye(T_base_tcp, [v.T_cam_board for v in views], setup, method)

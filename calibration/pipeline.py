@@ -201,10 +201,12 @@ def _weak_warning(u: Uncertainty, tips: Sequence[Candidate], cfg: CalibrationCon
              "far, small board barely shows" if u.correlation > 0.9 else "")
     tip = "; or ".join(f"{c.what} (predicted weakest sd {c.weakest_position_mm:.2f} mm, {c.max_rotation_deg:.3f} deg)"
                        for c in tips)
-    return (f"the camera's pose is weakly determined (one standard deviation along the camera axes, by {u.source}: {what}; "
+    return (f"the camera's pose is weakly determined (one standard deviation along the camera axes, by "
+            f"{u.source}: {what}; "
             f"limits calibration.warn_position_sd_mm {cfg.warn_position_sd_mm}, warn_rotation_sd_deg "
             f"{cfg.warn_rotation_sd_deg}); the weakest direction is [{d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}] in the "
-            f"camera frame at {u.weakest_position_mm:.2f} mm{orbit}. To pin it down: {tip or 'spread the poses further'}")
+            f"camera frame at {u.weakest_position_mm:.2f} mm{orbit}. To pin it down: "
+            f"{tip or 'spread the poses further'}")
 
 
 def solve_detections(det: Detections, folder: SampleFolder, setup: Setup, method: str,
@@ -230,7 +232,8 @@ def solve_detections(det: Detections, folder: SampleFolder, setup: Setup, method
     X, q = (fit.X, fit.q) if use_refined else (fit.X_lin, fit.q_lin)
     if refine_result and not use_refined:
         warnings.append(f"the reprojection refinement was not kept: it predicts left-out images worse than {method}'s "
-                        f"closed form ({held.refined_px:.3f} px against {held.closed_form_px:.3f} px, {held.folds}-fold)")
+                        f"closed form ({held.refined_px:.3f} px against {held.closed_form_px:.3f} px, "
+                        f"{held.folds}-fold)")
     G = opencv_inputs(poses, setup)
     u, info = estimate(X, q.Z, G, [v.object_points for v in views], [v.image_points for v in views], intr.K, intr.dist)
     if not use_refined:  # the Jacobian describes the least-squares fit, not a closed-form answer

@@ -50,7 +50,8 @@ def uncertainty_lines(sol: Solution) -> list[str]:
     src = f"the reprojection Jacobian at {u.sigma_px:.2f} px corner noise" if u.source.startswith("reprojection") \
         else u.source
     return [f"uncertainty (1 sd, camera axes x right / y down / z optical axis, from {src}): "
-            f"position {p[0]:.2f} / {p[1]:.2f} / {p[2]:.2f} mm, rotation {r[0]:.3f} / {r[1]:.3f} / {r[2]:.3f} deg; weakest direction {u.weakest_position_mm:.2f} mm"]
+            f"position {p[0]:.2f} / {p[1]:.2f} / {p[2]:.2f} mm, rotation {r[0]:.3f} / {r[1]:.3f} / {r[2]:.3f} deg; "
+            f"weakest direction {u.weakest_position_mm:.2f} mm"]
 
 
 def solution_lines(sol: Solution, cfg: CalibrationConfig, total: int) -> list[str]:

@@ -13,8 +13,8 @@ its spread comes from a bootstrap over the samples instead (``bootstrap``).
 A tripod camera far from a small board has one weak direction: shifting the camera sideways
 while turning it back onto the board (an orbit about the board) changes the image very little.
 ``advice`` then says which extra views would pin it down: it adds the information of candidate
-views (the board turned further about each axis, moved further along each camera axis, brought closer) and names those that
-reduce the weak standard deviation most.
+views (the board turned further about each axis, moved further along each camera axis, brought
+closer, the ``--auto`` set with wider shifts) and names those that reduce the weak standard deviation most.
 """
 
 from __future__ import annotations
@@ -226,7 +226,8 @@ def auto_advice(X: Mat4, Z: Mat4, T_base_tcp: Sequence[Mat4], setup: str, spec: 
     for t in TRANSLATIONS_M:
         if t <= cfg.translation_m + 1e-9:
             continue
-        poses = generate_poses(start, cfg.model_copy(update={"translation_m": t, "auto_poses": max(15, len(T_base_tcp))}))
+        wider = cfg.model_copy(update={"translation_m": t, "auto_poses": max(15, len(T_base_tcp))})
+        poses = generate_poses(start, wider)
         views = [invert(X) @ invert(g) @ Z for g in opencv_inputs(poses, setup)]
         if sum(visible(V, spec, K, dist, size) for V in views) < VISIBLE_SHARE * len(views):
             break
@@ -265,8 +266,9 @@ def advice(u: Uncertainty, info: NDArray[np.float64], X: Mat4, Z: Mat4, views: S
             if not visible(V, spec, K, dist, size):
                 continue
             after = _with(info, X, Z, [V], spec, K, dist, u.sigma_px, CANDIDATE_WEIGHT)
-            out.append(Candidate(f"add {CANDIDATE_WEIGHT} samples with the board turned {sign * np.rad2deg(angle):+.0f} deg "
-                                 f"about {_axis_words(setup, Z, axis)}", after.weakest_position_mm, max(after.rotation_deg)))
+            what = (f"add {CANDIDATE_WEIGHT} samples with the board turned {sign * np.rad2deg(angle):+.0f} deg "
+                    f"about {_axis_words(setup, Z, axis)}")
+            out.append(Candidate(what, after.weakest_position_mm, max(after.rotation_deg)))
     spread_m = np.std([V[:3, :3] @ spec.centre_m() + V[:3, 3] for V in views], axis=0)
     for k in range(3):
         shift = max(EXTRA_SHIFT_M, 2.5 * float(spread_m[k]))

@@ -57,7 +57,8 @@ def _solve(d: Path, ds: Dataset, setup: str, method: str, refine: bool) -> tuple
             data)
 
 
-def run(seeds: int, methods: tuple[str, ...], noise_levels: tuple[float, ...], layouts: tuple[str, ...]) -> None:
+def run(seeds: int, methods: tuple[str, ...], noise_levels: tuple[float, ...], layouts: tuple[str, ...],
+        refine_modes: tuple[bool, ...] = (True, False)) -> None:
     print(f"{'layout':<12} {'noise px':>8} {'method':<11} {'refine':>6} {'kept':>5} {'mean mm':>8} {'max mm':>8} "
           f"{'mean deg':>9} {'max deg':>8} {'held-out px':>11} {'sd mm':>6} {'err/sd max':>10}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -71,7 +72,7 @@ def run(seeds: int, methods: tuple[str, ...], noise_levels: tuple[float, ...], l
                                       blur_sigma=0.7 if noise else 0.0, grey_noise=2.0 if noise else 0.0, seed=seed)
                     dirs.append((d, ds))
                 for method in methods:
-                    for refine in (True, False):
+                    for refine in refine_modes:
                         rows = [_solve(d, ds, setup, method, refine) for d, ds in dirs]
                         ok = [r for r in rows if r is not None]
                         e = np.array([(r[0], r[1]) for r in ok] + [(np.inf, np.inf)] * (len(rows) - len(ok)))
@@ -90,5 +91,7 @@ if __name__ == "__main__":
     parser.add_argument("methods", nargs="*", default=list(METHODS))
     parser.add_argument("--noise", default="0.3", help="corner noise levels (px), comma separated")
     parser.add_argument("--layouts", default=",".join(LAYOUTS), help=f"comma separated, of {', '.join(LAYOUTS)}")
+    parser.add_argument("--refined-only", action="store_true", help="skip the --no-refine solves")
     a = parser.parse_args()
-    run(a.seeds, tuple(a.methods), tuple(float(v) for v in a.noise.split(",")), tuple(a.layouts.split(",")))
+    run(a.seeds, tuple(a.methods), tuple(float(v) for v in a.noise.split(",")), tuple(a.layouts.split(",")),
+        (True,) if a.refined_only else (True, False))

@@ -192,8 +192,8 @@ def eye_to_hand_side(n: int = 20, *, seed: int = 1, distance_m: float = 1.2, rot
     """Issue 17's cell: a tripod camera beside the workspace, ``distance_m`` from the board, looking
     across it (``T_base_cam`` turned by ``rotation_deg``); the 6 x 8 board 5 cm in front of the
     flange; ``n`` poses of the ``--auto`` pose set (``calibration.poses``: the default 25 deg, and
-    shifts up to ``translation_m``, by default the default 0.1 m) around a start pose that faces the board to the camera. ``seed`` moves the start pose
-    (a few cm, a few deg) and the board's mount."""
+    shifts up to ``translation_m``, the default 0.1 m) around a start pose that faces the board to
+    the camera. ``seed`` moves the start pose (a few cm, a few deg) and the board's mount."""
     from calibration.config import CalibrationConfig
     from calibration.poses import generate_poses
 

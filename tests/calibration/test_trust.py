@@ -122,7 +122,8 @@ def test_all_shows_both_held_out_errors_and_writes_the_better_predictor(e2h_dir:
     table = stdout[stdout.index("by every method"):]
     assert "held-out" in table
     for m in ("tsai", "park", "horaud", "andreff", "daniilidis"):
-        closed = [line for line in table.splitlines() if line.startswith(f"{m} ") and "refined" not in line and "raw" not in line]
+        closed = [line for line in table.splitlines()
+                  if line.startswith(f"{m} ") and "refined" not in line and "raw" not in line]
         refined = [line for line in table.splitlines() if line.startswith(f"{m} + refined")]
         assert len(closed) == 1 and len(refined) == 1, m
         held = [float(line.split()[-2]) for line in (closed[0], refined[0])]  # the held-out column
