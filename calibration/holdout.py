@@ -34,13 +34,14 @@ class HeldOut:
     folds: int
     closed_form_px: float
     refined_px: float | None  # None when the refinement was not run
+    failed_folds: int = 0  # folds whose training samples could not be solved (left out of both errors)
 
     @property
     def refined_better(self) -> bool:
         return self.refined_px is not None and self.refined_px <= self.closed_form_px
 
     def to_dict(self) -> dict[str, object]:
-        return {"folds": self.folds, "closed_form_px": round(self.closed_form_px, 4),
+        return {"folds": self.folds, "failed_folds": self.failed_folds, "closed_form_px": round(self.closed_form_px, 4),
                 "refined_px": None if self.refined_px is None else round(self.refined_px, 4)}
 
 
@@ -74,27 +75,29 @@ def kfold(T_base_tcp: Sequence[Mat4], views: Sequence[BoardView], setup: Setup, 
           dist: NDArray[np.float64], centre: NDArray[np.float64], folds: int, with_refinement: bool) -> HeldOut:
     """Held-out errors of the closed form and (``with_refinement``) the refined answer over ``folds``
     interleaved folds (fewer when there are few samples: each training set keeps at least 3). A fold
-    whose solve fails predicts nothing (infinite error)."""
+    whose solve fails is left out of both errors (both infinite when every fold fails)."""
     n = len(views)
     k = max(2, min(folds, n // 2))
-    lin: list[NDArray[np.float64]] = []
-    ref: list[NDArray[np.float64]] = []
+    lin: list[NDArray[np.float64]] = [np.full(0, np.inf)]
+    ref: list[NDArray[np.float64]] = [np.full(0, np.inf)]
+    failed = 0
     for f in range(k):
         test = [i for i in range(n) if i % k == f]
         train = [i for i in range(n) if i % k != f]
         G_test = opencv_inputs([T_base_tcp[i] for i in test], setup)
         v_test = [views[i] for i in test]
-        m = sum(v.corners for v in v_test)
         try:
             closed, refined = fit([T_base_tcp[i] for i in train], [views[i] for i in train], setup, method, K, dist,
                                   centre, with_refinement)
         except SolveError as exc:
             logger.info("%s: held-out fold %d of %d failed (%s)", method, f + 1, k, exc)
-            lin.append(np.full(m, np.inf))
-            ref.append(np.full(m, np.inf))
+            failed += 1
             continue
         lin.append(_sq_errors(*closed, G_test, v_test, K, dist))
         if refined is not None:
             ref.append(_sq_errors(*refined, G_test, v_test, K, dist))
-    rms = lambda parts: float(np.sqrt(np.mean(np.concatenate(parts))))  # noqa: E731
-    return HeldOut(k, rms(lin), rms(ref) if with_refinement else None)
+    def rms(parts: list[NDArray[np.float64]]) -> float:
+        e = np.concatenate(parts)
+        return float(np.sqrt(np.mean(e))) if e.size else float("inf")
+
+    return HeldOut(k, rms(lin), rms(ref) if with_refinement else None, failed)

@@ -71,7 +71,8 @@ def solution_lines(sol: Solution, cfg: CalibrationConfig, total: int) -> list[st
     if sol.held_out is not None:
         h = sol.held_out
         ref = "" if h.refined_px is None else f", refined {h.refined_px:.3f} px"
-        lines.append(f"held-out corner error ({h.folds}-fold, images left out of the solve): closed form "
+        failed = f", {h.failed_folds} folds unsolvable" if h.failed_folds else ""
+        lines.append(f"held-out corner error ({h.folds}-fold{failed}, images left out of the solve): closed form "
                      f"{h.closed_form_px:.3f} px{ref}; written: {'refined' if sol.refined else 'closed form'}")
     lines += uncertainty_lines(sol)
     for stem, why in sol.rejected:

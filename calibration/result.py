@@ -3,7 +3,7 @@
 Keys: ``setup, method, camera, T_base_cam`` (eye-to-hand) or ``T_tcp_cam`` (eye-in-hand),
 ``T_tcp_board`` or ``T_base_board``, ``residuals: {position_mm, rotation_deg, reprojection_px:
 {mean, max}}, samples_used, samples_rejected, created`` and the intrinsics ``K, dist, width,
-height`` the solve used, ``held_out: {folds, closed_form_px, refined_px, written}`` (the k-fold
+height`` the solve used, ``held_out: {folds, failed_folds, closed_form_px, refined_px, written}`` (the k-fold
 corner error of images left out of the solve, for the closed form and the refined answer, and
 which was written), ``uncertainty: {frame, sigma_px, position_mm: [x, y, z], rotation_deg: [x, y, z],
 weakest_position_mm, weakest_direction}`` (one standard deviation along the camera axes) (the RealSense factory values), so an eye-to-hand file is also a camera
