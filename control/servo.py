@@ -428,12 +428,7 @@ class ServoArm(Arm):
         near_ok = sp.near_hand_ok if sp is not None else False
         hand_cap = self._cap_lin_mps
         if hand is not None:
-            if now - hand.stamp_s > self._scfg.hand_points_max_age_s:
-                self._events.add(
-                    "hand_points_stale",
-                    f"hand points are {now - hand.stamp_s:.2f} s old; the hand zone keeps using them",
-                    {"age_s": now - hand.stamp_s},
-                )
+            stale = now - hand.stamp_s > self._scfg.hand_points_max_age_s
             d = nearest_distance_m(p_cmd, hand.points_base)
             d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_s
             hand_cap = hand_speed_cap_mps(
@@ -452,7 +447,18 @@ class ServoArm(Arm):
                 hand_cap = min(self._scfg.hand_slow_speed_mps, self._cap_lin_mps)
                 self._events.add("hand_retreat", f"retreating from the hand at up to {hand_cap:.3f} m/s, {d:.3f} m from it",
                                  {"cap_mps": hand_cap, "distance_m": d})
-            if hand_cap < self._cap_lin_mps:
+            if stale:
+                # Old points say where the hand was, not where it is: it may have followed the
+                # arm. Nowhere faster than the zone's speed until the hand is seen again (the
+                # braking curve near the old points still applies).
+                hand_cap = min(hand_cap, self._scfg.hand_slow_speed_mps)
+                self._events.add(
+                    "hand_points_stale",
+                    f"hand points are {now - hand.stamp_s:.2f} s old; the arm moves at most at the hand zone's "
+                    f"speed ({self._scfg.hand_slow_speed_mps:.2f} m/s) until the hand is seen again",
+                    {"age_s": now - hand.stamp_s, "cap_mps": hand_cap},
+                )
+            elif hand_cap < self._cap_lin_mps:
                 self._events.add("hand_speed_cap", f"TCP speed capped to {hand_cap:.3f} m/s, {d:.3f} m from the hand", {"cap_mps": hand_cap, "distance_m": d})
         factor = combine_speed_factors(app_factor, hand_cap / self._cap_lin_mps)
         cap_lin = self._cap_lin_mps * factor

@@ -34,6 +34,7 @@ from handover.scores import score_trial
 from handover.types import CameraFrame, HandoverTarget, StereoFrame
 from perception.cameras.base import Camera
 from perception.cameras.sync import StereoSync
+from perception.cameras.sync_health import SyncMonitor
 from perception.cameras.thread import CameraThread
 from perception.pipeline import PerceptionWorker, Perceiver
 
@@ -128,6 +129,9 @@ class Runtime:
         self.frames: Latest[StereoFrame] = Latest("stereo_frames")
         self.targets: Latest[HandoverTarget] = Latest("targets")
         self.sync = StereoSync([c.calibration for c in cell.cameras], cfg.cameras.sync_tolerance_s)
+        # Views that never pair are reported as such, not as a scene without a hand-object pair.
+        self.sync_monitor = SyncMonitor([c.name for c in cell.cameras], cfg.cameras.sync_tolerance_s,
+                                        on_change=lambda problem: self.records.event("camera_sync", problem=problem))
         self._camera_threads: list[CameraThread] = []
         self._worker: PerceptionWorker | None = None
         self._gripper_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gripper")
@@ -179,7 +183,8 @@ class Runtime:
             self._camera_threads.append(th)
         self._worker = PerceptionWorker(cell.perceiver, self.frames, self.targets,
                                         lambda: cell.arm.state().T_base_tcp, clock=self.clock,
-                                        on_result=self._on_result if self.frame_hooks else None)
+                                        on_result=self._on_result if self.frame_hooks else None,
+                                        hand_points=cell.arm.set_hand_points)
         self._worker.start()
 
     def _on_result(self, frame: StereoFrame, target: HandoverTarget) -> None:
@@ -223,8 +228,10 @@ class Runtime:
                         await asyncio.sleep(LOSSLESS_POLL_S)
                     self.request_stop(f"camera {frame.camera}: end of stream")
                 continue
+            self.sync_monitor.frame(frame)
             stereo = self.sync.push(frame)
             if stereo is not None:
+                self.sync_monitor.paired(stereo)
                 self.frames.put(stereo, stereo.t_s)
                 if self.lossless and self._worker is not None:
                     # Every stereo frame is processed: wait for the worker to take this one.
@@ -310,7 +317,8 @@ class Runtime:
                 except (NotImplementedError, RuntimeError):
                     pass
             self.records.extra["cameras"] = {"stereo_frames": self.sync.paired, "unmatched_frames": self.sync.unmatched,
-                                             "frames_per_camera": {t.camera.name: t.frames for t in self._camera_threads}}
+                                             "frames_per_camera": {t.camera.name: t.frames for t in self._camera_threads},
+                                             "sync_problem": self.sync_monitor.worst_problem}
             self.records.extra["perception"] = self._worker.stats() if self._worker else {}
             self.records.extra["control"] = self.cell.arm.stats()
             self.records.extra["stopped_by"] = self._stop_reason
@@ -330,7 +338,8 @@ class Runtime:
         self.cell.perceiver.reset()
         self.records.event("trial_started", trial=index, **(setup.__dict__ if setup else {}))
         task = HandoverTask(cfg=self.cfg.task, arm=self.cell.arm, gripper=self.cell.gripper, targets=self.targets,
-                            records=self.records, clock=self.clock, gripper_executor=self._gripper_pool)
+                            records=self.records, clock=self.clock, gripper_executor=self._gripper_pool,
+                            perception_problem=lambda: self.sync_monitor.problem)
         self._task = task
         trial = asyncio.create_task(task.run_trial(), name=f"trial-{index}")
         stopper = asyncio.create_task(self._stop.wait())

@@ -124,6 +124,10 @@ class HandoverTask:
 
     ``clock`` gives seconds on the same clock as the perception timestamps. The gripper is only
     ever called on ``gripper_executor`` (one thread), so its blocking calls never touch the loop.
+    ``perception_problem`` says why no perception result comes, when the runtime knows (e.g.
+    "cameras out of sync by 45 ms ..."); the aborts for missing or stale results then name it.
+    The hand zone's hand points reach the arm from the perception worker in every state, not
+    from here.
     """
 
     def __init__(
@@ -136,6 +140,7 @@ class HandoverTask:
         records: RunRecords,
         clock: Callable[[], float],
         gripper_executor: concurrent.futures.Executor,
+        perception_problem: Callable[[], str | None] | None = None,
     ) -> None:
         self.cfg = cfg
         self.arm = arm
@@ -144,6 +149,7 @@ class HandoverTask:
         self.records = records
         self.clock = clock
         self._executor = gripper_executor
+        self._perception_problem = perception_problem
         self.machine = AsyncMachine(
             model=self,
             states=STATES,
@@ -239,7 +245,8 @@ class HandoverTask:
 
     def on_enter_homing(self, event: Any) -> None:
         self.arm.set_speed_factor(1.0)  # the set-down's slow descent ends here on every path
-        self.arm.set_hand_points(None, self.clock())
+        # The hand points stay: the perception worker keeps them fresh while the hand is seen, and
+        # after an abort the hand may still be at the fingers.
         self._home_waypoints = [self.home_T]
         if self._fingers_engaged:
             # The fingers are around an object (just released on the table, or in the person's
@@ -339,21 +346,20 @@ class HandoverTask:
         """The target to act on in a tracking state, or None after holding/aborting as the rules say."""
         tgt, fresh = self._read_target(now)
         if now - self._last_valid_s > self.cfg.no_object_timeout_s:
-            await self.abort(reason=f"no hand-object pair in every view with a valid triangulation for "
-                                    f"{self.cfg.no_object_timeout_s:.0f} s")
+            await self.abort(reason=self._no_pair_reason())
             return None
         if tgt is None:
+            problem = self._problem()
             if self._hold_since_s is None:
                 self._hold_since_s = now
                 self.arm.hold()
                 why = "no valid hand-object pair" if fresh else "perception result stale"
-                self.records.event("hold", state=self.state, reason=why)
+                self.records.event("hold", state=self.state, reason=f"{problem}: {why}" if problem else why)
             elif not fresh and now - self._hold_since_s > self.cfg.stale_timeout_s:
-                await self.abort(reason=f"perception stale for {now - self._hold_since_s:.1f} s")
+                why = f"perception stale for {now - self._hold_since_s:.1f} s"
+                await self.abort(reason=f"{problem}: {why}" if problem else why)
             return None
         self._hold_since_s = None
-        if tgt.hand_points_base is not None:
-            self.arm.set_hand_points(tgt.hand_points_base, tgt.t_s)
         if tgt.valid and tgt.object_centroid_base is not None:
             # Only validated (triangulated) centroids count: a kept grasp re-anchored on the wrist
             # says nothing new about where the object is.
@@ -370,6 +376,17 @@ class HandoverTask:
                 return None
         self._last_target = tgt
         return tgt
+
+    def _problem(self) -> str | None:
+        return self._perception_problem() if self._perception_problem is not None else None
+
+    def _no_pair_reason(self) -> str:
+        """The 10 s rule's reason: the cameras' own failure when the runtime knows of one."""
+        problem = self._problem()
+        if problem:
+            return problem
+        return (f"no hand-object pair in every view with a valid triangulation for "
+                f"{self.cfg.no_object_timeout_s:.0f} s")
 
     def _after_tracking_error(self) -> None:
         """The control thread dropped the setpoint because the arm fell behind it (a joint at its
@@ -419,8 +436,7 @@ class HandoverTask:
         if tgt is not None and tgt.valid:
             await self.object_seen(reason=f"hand-object pair in frame {tgt.frame_index}")
         elif now - self._last_valid_s > self.cfg.no_object_timeout_s:
-            await self.abort(reason=f"no hand-object pair in every view with a valid triangulation for "
-                                    f"{self.cfg.no_object_timeout_s:.0f} s")
+            await self.abort(reason=self._no_pair_reason())
 
     async def _step_approaching(self, now: float, arm: ArmState) -> None:
         if self._time_in_state(now) > self.cfg.approach_timeout_s:

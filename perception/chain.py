@@ -67,9 +67,17 @@ class ChainPerceiver(Perceiver):
         self._last_choice = None
 
     def _invalid(self, frame: StereoFrame, reason: str, obs: Observation | None = None) -> HandoverTarget:
+        # Nothing to act on, but where the hand is still counts for the arm's hand zone: the kept
+        # hand on the latest wrist pose whenever a view sees the wrist.
+        hand = None
+        kept = self.tracker.kept
+        if obs is not None and obs.T_base_wrist is not None and kept is not None:
+            R, t = obs.T_base_wrist[:3, :3], obs.T_base_wrist[:3, 3]
+            hand = kept.hand_points_wrist @ R.T + t
         return HandoverTarget(t_s=frame.t_s, frame_index=frame.index, valid=False, reason=reason,
                               T_base_wrist=obs.T_base_wrist if obs else None,
-                              object_centroid_base=obs.object_centroid_base if obs else None)
+                              object_centroid_base=obs.object_centroid_base if obs else None,
+                              hand_points_base=hand)
 
     def process(self, frame: StereoFrame, T_base_tcp: Mat4) -> HandoverTarget:
         """One frame. Only a valid observation (a pair in every view, triangulation passed) may

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from handover.latest import Latest
-from handover.types import HandoverTarget, Mat4, StereoFrame
+from handover.types import HandoverTarget, Mat4, Points, StereoFrame
 
 log = logging.getLogger(__name__)
 
@@ -38,13 +38,20 @@ class PerceptionWorker:
     Exceptions inside the chain end the worker with ``error`` set; the owner reports it.
     ``on_result(frame, target)`` runs on this thread after each result is published (overlays,
     video); it must be quick and must not raise.
+
+    ``hand_points(points_base, stamp_s)`` (the arm's hand zone) gets the hand points of every
+    result that has them, whatever the state machine is doing: the zone must know where the hand
+    is while the arm retracts, delivers and goes home too. A result without them (no hand seen)
+    sends nothing, so the last points age in the arm and slow it (never clear it).
     """
 
     def __init__(self, perceiver: Perceiver, frames: Latest[StereoFrame], targets: Latest[HandoverTarget],
                  tcp_pose: Callable[[], Mat4], *, clock: Callable[[], float] = time.monotonic,
-                 on_result: Callable[[StereoFrame, HandoverTarget], None] | None = None) -> None:
+                 on_result: Callable[[StereoFrame, HandoverTarget], None] | None = None,
+                 hand_points: Callable[[Points, float], None] | None = None) -> None:
         self.perceiver = perceiver
         self._on_result = on_result
+        self._hand_points = hand_points
         self._frames = frames
         self._targets = targets
         self._tcp_pose = tcp_pose
@@ -76,6 +83,9 @@ class PerceptionWorker:
                 target = self.perceiver.process(item.value, self._tcp_pose())
                 self.latencies_s.append(self._clock() - t0)
                 self.processed += 1
+                if self._hand_points is not None and target.hand_points_base is not None \
+                        and len(target.hand_points_base):
+                    self._hand_points(target.hand_points_base, target.t_s)
                 self._targets.put(target, target.t_s)
                 if self._on_result is not None:
                     self._on_result(item.value, target)

@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.world import World  # noqa: I001  (sets MUJOCO_GL before mujoco is imported)
+from sim.world import Truth, World  # noqa: I001  (sets MUJOCO_GL before mujoco is imported)
 
 import mujoco  # noqa: E402
 
@@ -199,9 +199,14 @@ class SegmentationRenderer:
 
     def capture(self):  # -> sim.world.Truth
         with self.world.lock:
-            mujoco.mjv_updateScene(self.world.model, self.world.data, self._opt, None, self._cam,
-                                   mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
+            self.capture_scene_locked()
             return self.world.truth_locked()
+
+    def capture_scene_locked(self) -> None:
+        """Copy the scene for the next ``render``; call with ``world.lock`` held (a rig copies
+        every view's scene under one hold of the lock: one instant for all of them)."""
+        mujoco.mjv_updateScene(self.world.model, self.world.data, self._opt, None, self._cam,
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
 
     def render(self) -> tuple[NDArray[np.uint8] | None, NDArray[np.uint8], NDArray[np.float32] | None]:
         """(RGB image or None, labels HxW: 0 background, 1 hand, 2 object, depth or None) of the last capture.
@@ -284,6 +289,24 @@ def _box_of(mask: NDArray[np.bool_], min_pixels: int) -> tuple[float, float, flo
     return (float(xs[0]), float(ys[0]), float(xs[-1] + 1), float(ys[-1] + 1))
 
 
+def frame_from_render(camera: str, index: int, truth: Truth, rgb: NDArray[np.uint8] | None, labels: NDArray[np.uint8],
+                      depth: NDArray[np.float32] | None, mask_min_pixels: int, grey: NDArray[np.uint8]) -> CameraFrame:
+    """The ``CameraFrame`` of one rendered view, with the ground truth of its capture instant."""
+    hand = labels == 1
+    obj = labels == 2
+    if not truth.hand_visible:
+        hand[:] = False
+        obj[:] = False
+    info = {
+        "hand_mask": hand, "object_mask": obj,
+        "hand_box": _box_of(hand, mask_min_pixels), "object_box": _box_of(obj, mask_min_pixels),
+        "T_base_wrist": truth.T_base_wrist, "T_base_object": truth.T_base_object,
+        "object_centre_base": truth.object_centre_base, "t_sim_s": truth.t_sim_s,
+    }
+    return CameraFrame(camera=camera, index=index, t_s=truth.t_s, image=rgb if rgb is not None else grey,
+                       depth_m=depth, truth=info)
+
+
 class MujocoCamera(Camera):
     """One view of the MuJoCo cell at ``fps`` on the wall clock, with ground truth in ``frame.truth``.
 
@@ -329,19 +352,7 @@ class MujocoCamera(Camera):
         self.render_s.append(time.perf_counter() - t0)
         if len(self.render_s) > 1000:
             del self.render_s[:500]
-        hand = labels == 1
-        obj = labels == 2
-        if not truth.hand_visible:
-            hand[:] = False
-            obj[:] = False
-        info = {
-            "hand_mask": hand, "object_mask": obj,
-            "hand_box": _box_of(hand, self._min_px), "object_box": _box_of(obj, self._min_px),
-            "T_base_wrist": truth.T_base_wrist, "T_base_object": truth.T_base_object,
-            "object_centre_base": truth.object_centre_base, "t_sim_s": truth.t_sim_s,
-        }
-        frame = CameraFrame(camera=self.name, index=self._index, t_s=truth.t_s,
-                            image=rgb if rgb is not None else self._grey, depth_m=depth, truth=info)
+        frame = frame_from_render(self.name, self._index, truth, rgb, labels, depth, self._min_px, self._grey)
         self._index += 1
         return frame
 

@@ -12,10 +12,11 @@ from sim.world import World  # noqa: I001  (first: sets MUJOCO_GL before mujoco 
 
 from control.factory import sim_rate_hz
 from control.servo import ServoArm
-from sim.backends import MujocoCamera, MujocoGripper, MujocoRobotBackend
+from sim.backends import MujocoGripper, MujocoRobotBackend
 from sim.cell import default_calibration
 from sim.config import SimConfig
 from sim.observer import GroundTruthObserver
+from sim.rig import MujocoRig, RigCamera
 from sim.scene import SimScene
 
 log = logging.getLogger(__name__)
@@ -30,18 +31,21 @@ class SimCell:
     arm: ServoArm
     backend: MujocoRobotBackend
     gripper: MujocoGripper
-    cameras: list[MujocoCamera]
+    cameras: list[RigCamera]
+    rig: MujocoRig
     observer: GroundTruthObserver
     scene: SimScene
     extra: dict[str, Any] = field(default_factory=dict)
 
     def close(self) -> None:
+        self.rig.close()
         self.world.stop()
 
     def stats(self) -> dict[str, Any]:
         """The world's real-time statistics and the cameras' mean render time (ms)."""
         out: dict[str, Any] = dict(self.world.realtime_stats())
         out["render_ms"] = {c.name: c.mean_render_ms() for c in self.cameras}
+        out["rig"] = self.rig.stats()
         return out
 
 
@@ -82,10 +86,11 @@ def build_sim_cell(cfg: Any, *, object_name: str | None = None, filled: bool | N
                                  spin_s=cfg.control.spin_s)
     arm = ServoArm(backend, cfg.control, cfg.safety, clock=clock, servo_reject_limit=robot.servo_reject_limit)
     gripper = MujocoGripper(world, cfg.gripper, detect_force_n=sc.grasp_detect_force_n, clock=clock)
-    cameras = [MujocoCamera(world, c, sc.camera_fps or v.fps, render_rgb=sc.render_rgb,
-                            render_depth=sc.render_depth, mask_min_pixels=sc.mask_min_pixels, clock=clock)
-               for c, v in zip(calibs, cfg.cameras.views)]
+    # One synchronised rig: every view exposed at the same instant (the fps of the first view
+    # unless sim.camera_fps sets it).
+    rig = MujocoRig(world, calibs, sc.camera_fps or cfg.cameras.views[0].fps, render_rgb=sc.render_rgb,
+                    render_depth=sc.render_depth, mask_min_pixels=sc.mask_min_pixels, clock=clock)
     observer = GroundTruthObserver(cfg.perception.triangulation.max_reprojection_px)
     scene = SimScene(world, seed=seed, object_name=object_name, filled=filled, location=location, style=style)
-    return SimCell(world=world, arm=arm, backend=backend, gripper=gripper, cameras=cameras, observer=observer,
-                   scene=scene)
+    return SimCell(world=world, arm=arm, backend=backend, gripper=gripper, cameras=rig.cameras, rig=rig,
+                   observer=observer, scene=scene)

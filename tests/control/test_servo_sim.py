@@ -289,3 +289,28 @@ def test_ur5e_sim_defaults_to_500_hz() -> None:
     arm = sim_arm(robot={"model": "ur5e", "rate_hz": None})
     assert arm.backend.period_s == pytest.approx(0.002)
     arm.close()
+
+
+def test_stale_hand_points_slow_the_arm_to_the_zone_speed(arm_factory: ArmFactory) -> None:
+    """Old hand points say where the hand was, not where it is: the arm goes no faster than the
+    zone's speed anywhere until fresh ones come, and at full speed again once they do."""
+    arm = arm_factory(safety=dict(ZONE, hand_points_max_age_s=0.2))
+    T0 = arm.state().T_base_tcp.copy()
+    far = T0[:3, 3] + np.array([0.0, 0.0, 0.4])  # well outside the zone and behind the move
+
+    def peak_speed(goal: np.ndarray, fresh: bool) -> float:
+        peak = 0.0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.5:
+            stamp = time.monotonic() if fresh else t0 - 1.0
+            arm.set_hand_points(far[None, :], stamp)
+            arm.set_target(goal, stamp_s=time.monotonic())
+            peak = max(peak, arm.state().tcp_speed_mps)
+            time.sleep(0.004)
+        return peak
+
+    stale_peak = peak_speed(offset(T0, [0.0, -0.3, 0.0]), fresh=False)
+    assert 0.1 < stale_peak <= 0.15 + SPEED_TOL_MPS
+    assert "hand_points_stale" in {e.kind for e in arm.drain_events()}
+    fresh_peak = peak_speed(T0, fresh=True)
+    assert fresh_peak > 0.4
