@@ -39,6 +39,9 @@ class ArmState:
     joints_rad: NDArray[np.float64] | None = None
     # The robot's TCP force reading (N, base frame, not tared); None when it measures none.
     tcp_force_base_n: NDArray[np.float64] | None = None
+    # The change of the vertical force (N) that tripped the force guard (``Arm.set_force_guard``)
+    # and stopped the arm; None while no guard has tripped since it was armed.
+    force_guard_n: float | None = None
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,13 @@ class Arm(ABC):
     @abstractmethod
     def hold(self) -> None:
         """Decelerate to a stop within the limits and hold there (the setpoint becomes the stop pose)."""
+
+    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0) -> bool:
+        """Arm (``limit_n``) or disarm (None) a guarded stop: once the vertical TCP force differs
+        from ``tare_n`` by ``limit_n`` or more, the control loop stops the arm where it is within
+        that cycle and reports the change in ``ArmState.force_guard_n``. Never blocks. Returns
+        False where the arm has no such guard (the caller then watches the force itself)."""
+        return False
 
     @abstractmethod
     def state(self) -> ArmState:

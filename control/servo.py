@@ -120,6 +120,9 @@ class ServoArm(Arm):
         self._seq = 0
         self._hand: _HandPoints | None = None
         self._app_factor = 1.0
+        # The force guard: (limit N, tare N) while armed; the change that tripped it, once it has.
+        self._guard: tuple[float, float] | None = None
+        self._guard_tripped_n: float | None = None
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._close_lock = threading.Lock()
@@ -242,6 +245,37 @@ class ServoArm(Arm):
     def hold(self) -> None:
         with self._lock:
             self._setpoint = None
+
+    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0) -> bool:
+        if limit_n is not None and not (math.isfinite(limit_n) and limit_n > 0 and math.isfinite(tare_n)):
+            raise ValueError(f"set_force_guard needs a positive finite limit and a finite tare, got {limit_n}, {tare_n}")
+        with self._lock:
+            self._guard = None if limit_n is None else (float(limit_n), float(tare_n))
+            self._guard_tripped_n = None
+        return True
+
+    def _check_force_guard(self, sample: RobotSample) -> None:
+        """In the control thread, before the setpoint is read: a tripped guard stops the arm at
+        the measured pose this cycle. A deceleration within the motion limits would run on for
+        several millimetres (about 6 mm from 0.12 m/s), pressing a set-down object into the table
+        with tens of newtons; the 50 Hz state machine noticing it even later made that 30-180 N
+        (measured in the sim), enough to tip a bottle over as the fingers opened."""
+        guard = self._guard
+        force = sample.tcp_force_base_n
+        if guard is None or force is None:
+            return
+        push_n = abs(float(force[2]) - guard[1])
+        if push_n < guard[0]:
+            return
+        with self._lock:
+            if self._guard is None:
+                return
+            self._guard = None
+            self._guard_tripped_n = push_n
+            self._setpoint = None
+        self._reset_trajectory(sample)
+        self._events.add("force_guard", f"the TCP force changed by {push_n:.1f} N (guard {guard[0]:.1f} N): the arm stops",
+                         {"push_n": push_n, "limit_n": guard[0]}, always=True)
 
     def state(self) -> ArmState:
         s = self._state
@@ -414,6 +448,7 @@ class ServoArm(Arm):
     def _cycle(self, sample: RobotSample, closing: bool) -> tuple[bool, float]:
         """One normal cycle. Returns (at rest with the trajectory finished, Ruckig time in us)."""
         now = self._clock()
+        self._check_force_guard(sample)
         with self._lock:
             sp = self._setpoint
             hand = self._hand
@@ -637,4 +672,5 @@ class ServoArm(Arm):
             speed_factor=factor,
             joints_rad=sample.joints_rad,
             tcp_force_base_n=sample.tcp_force_base_n,
+            force_guard_n=self._guard_tripped_n,
         )

@@ -69,6 +69,8 @@ HAND_OVERLAP_M = 0.011
 SPEED_SMOOTHING = 0.6
 # Within this (m, horizontally) of the set-down spot, the table pushing back ends the carry.
 PLACE_OVER_SPOT_M = 0.02
+# After the control loop's force guard stopped the arm, the fingers open once it is this slow (m/s).
+GUARD_STILL_MPS = 0.005
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
 
@@ -195,6 +197,7 @@ class HandoverTask:
         self._place_phase = "above"
         self._place_tare_n = 0.0
         self._place_above_z_m = float("nan")
+        self._arm_guard = False  # the control loop watches the set-down force (Arm.set_force_guard)
         self._tracking_retries = 0  # per state, see _after_tracking_error
 
     async def _after_state_change(self, event: Any) -> None:
@@ -245,6 +248,7 @@ class HandoverTask:
 
     def on_enter_homing(self, event: Any) -> None:
         self.arm.set_speed_factor(1.0)  # the set-down's slow descent ends here on every path
+        self._disarm_guard()
         # The hand points stay: the perception worker keeps them fresh while the hand is seen, and
         # after an abort the hand may still be at the fingers.
         self._home_waypoints = [self.home_T]
@@ -549,6 +553,9 @@ class HandoverTask:
             return
         if self.gripper_busy or self._place_phase == "releasing":
             return
+        if arm.force_guard_n is not None:
+            await self._step_guard_tripped(arm)
+            return
         if self._place_phase == "lowering":
             await self._step_lowering(now, arm)
             return
@@ -559,6 +566,8 @@ class HandoverTask:
             # The foot can meet the table before the pose above (the reconstruction put it too
             # high): over the set-down spot, the table pushing back ends the move there.
             over_spot = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - T_above[:2, 3])) <= PLACE_OVER_SPOT_M
+            if over_spot and not self._arm_guard:
+                self._arm_guard = self.arm.set_force_guard(self.cfg.place_contact_force_n, self._place_tare_n)
             if over_spot and push_n >= self.cfg.place_contact_force_n:
                 self.arm.hold()
                 self._place_above_z_m = float(T_above[2, 3])
@@ -579,7 +588,25 @@ class HandoverTask:
         T = T_above.copy()
         T[2, 3] -= self.cfg.place_clearance_m + self.cfg.place_search_m
         self.arm.set_speed_factor(self.cfg.place_speed_factor)
+        # The control loop stops the arm within its cycle when the table pushes back; the check
+        # here at the tick rate (and later still on a busy machine) is the fallback for an arm
+        # without that guard.
+        self._arm_guard = self.arm.set_force_guard(self.cfg.place_contact_force_n, self._place_tare_n)
         self._command_move(T)
+
+    async def _step_guard_tripped(self, arm: ArmState) -> None:
+        """The control loop stopped the arm on the table's push: open once it stands still."""
+        if arm.tcp_speed_mps > GUARD_STILL_MPS:
+            return
+        if self._place_phase == "above":
+            self._place_above_z_m = float(self._move_T[2, 3]) if self._move_T is not None else float("nan")
+        where = "on the table" if self._place_phase == "lowering" else "on the table before the pose above"
+        self._release(arm, f"{where} ({arm.force_guard_n:.1f} N, stopped by the control loop)")
+
+    def _disarm_guard(self) -> None:
+        if self._arm_guard:
+            self.arm.set_force_guard(None)
+            self._arm_guard = False
 
     def _table_push_n(self, arm: ArmState) -> float | None:
         """How far (N) the vertical TCP force has moved from the set-down's reference reading;
@@ -597,6 +624,7 @@ class HandoverTask:
             self._release(arm, "at the bottom of the set-down search, no contact felt")
 
     def _release(self, arm: ArmState, where: str) -> None:
+        self._disarm_guard()
         self._place_phase = "releasing"
         self.outcome.release_pose = arm.T_base_tcp.copy()
         z = float(arm.T_base_tcp[2, 3])

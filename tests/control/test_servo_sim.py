@@ -314,3 +314,48 @@ def test_stale_hand_points_slow_the_arm_to_the_zone_speed(arm_factory: ArmFactor
     assert "hand_points_stale" in {e.kind for e in arm.drain_events()}
     fresh_peak = peak_speed(T0, fresh=True)
     assert fresh_peak > 0.4
+
+
+def test_the_force_guard_stops_the_arm_within_a_cycle_of_the_table_pushing_back() -> None:
+    """A guarded descent at the set-down's speed onto a stiff table: the control loop stops the
+    arm within its own cycle, so the push stays near the guard's limit (the state machine's
+    50 Hz check, later still on a busy machine, let it reach 30-180 N in the sim)."""
+    from control.backends.sim import SimRobotBackend
+    from control.config import ControlConfig, SafetyConfig
+
+    stiffness_n_per_m = 15000.0  # about what a held cup's foot on the sim's table gives
+
+    class TableBackend(SimRobotBackend):
+        table_z_m = 0.0
+
+        def _tcp_force(self):
+            z = float(self._fk_now()[2, 3])
+            return np.array([0.0, 0.0, stiffness_n_per_m * max(0.0, self.table_z_m - z)])
+
+        def _fk_now(self):
+            from control.kinematics import fk
+            return fk(self._joints(), self.model, self.tcp_offset_m)
+
+    backend = TableBackend(model="ur5", tcp_offset_m=0.174, rate_hz=125.0, start_joints_rad=[np.pi, -1.9, 1.9, -1.57, -1.57, 0.0],
+                           max_joint_speed_rps=np.pi)
+    arm = ServoArm(backend, ControlConfig(), SafetyConfig(workspace=BOX))
+    arm.start()
+    try:
+        T0 = arm.state().T_base_tcp.copy()
+        backend.table_z_m = float(T0[2, 3]) - 0.01  # 1 cm below the TCP
+        assert arm.set_force_guard(5.0, 0.0)
+        arm.set_speed_factor(0.2)  # 0.12 m/s, the set-down's descent
+        arm.set_target(offset(T0, [0.0, 0.0, -0.05]), stamp_s=time.monotonic())
+        assert wait_until(lambda: arm.state().force_guard_n is not None, 3.0)
+        assert wait_until(lambda: arm.state().tcp_speed_mps < 1e-3, 1.0)
+        time.sleep(0.1)
+        st = arm.state()
+        pressed_m = backend.table_z_m - float(st.T_base_tcp[2, 3])
+        assert st.force_guard_n is not None and 5.0 <= st.force_guard_n < 25.0
+        assert pressed_m < 0.002, f"the arm ran {pressed_m * 1000:.1f} mm into the table"
+        assert "force_guard" in {e.kind for e in arm.drain_events()}
+        # Disarmed, the report clears; a new move is accepted again.
+        arm.set_force_guard(None)
+        assert wait_until(lambda: arm.state().force_guard_n is None, 0.5)
+    finally:
+        arm.close()
