@@ -93,12 +93,32 @@ def write_report(run_dir: Path, *, title: str = "Handover report") -> Path:
                                                   f"{t.get('location') if t.get('location') is not None else '-'}, "
                                                   f"{t.get('style') or '-'}"), "configuration")
         lines += [""]
+    lines += _runtime_lines(summary.get("runtime"))
     plots = [p.name for p in sorted(run_dir.glob("*.png"))]
     if plots:
         lines += ["## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
     path = run_dir / "report.md"
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
+
+
+def _runtime_lines(rt: dict[str, Any] | None) -> list[str]:
+    """The machine's side of the run (simulated runs): did the cell keep to real time."""
+    if not rt:
+        return []
+
+    def spread(key: str, digits: int = 2) -> str:
+        v = rt.get(key) or {}
+        return f"{_fmt(v.get('median'), digits)} / {_fmt(v.get('worst'), digits)}" if v else "-"
+
+    return ["## Runtime (median / worst configuration)", "",
+            "| load avg (1 min) | sim real-time factor | physics speed-up | perception p95 (ms) | "
+            "control period p99 (ms) | control overruns | stereo / camera frames |",
+            "|---|---|---|---|---|---|---|",
+            f"| {spread('load_avg_1min')} | {spread('sim_realtime_factor')} | {spread('sim_physics_speedup')} | "
+            f"{spread('perception_latency_p95_ms', 0)} | {spread('control_period_p99_ms', 1)} | "
+            f"{rt.get('control_overruns', '-')} of {rt.get('control_cycles', '-')} | "
+            f"{rt.get('stereo_frames', '-')} / {rt.get('camera_frames', '-')} |", ""]
 
 
 def _events(run_dir: Path) -> list[dict[str, Any]]:

@@ -11,10 +11,14 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
+import math
+import os
+import statistics
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from handover.app import Cell, Runtime
 from handover.config import HandoverConfig
@@ -95,6 +99,11 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
     trial, is recorded, and the benchmark goes on with the next; otherwise it is raised (exit 3).
     """
     cfg = _sim_cfg(cfg)
+    if video_dir is None and cfg.sim.render_rgb:
+        # Nothing reads the colour images without a video (the simulated perception works on the
+        # segmentation render): not drawing them halves the render time, which on a busy machine
+        # is the larger part of a frame's age when perception gets it.
+        cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"render_rgb": False})})
     worst = ExitCode.OK
     index = 0
     for spec, seed in specs:
@@ -115,11 +124,65 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
             code = ExitCode.TASK_FAILED
         finally:
             stop_world()
+        _record_runtime_figures(records, spec, list(range(index, index + trials_each)))
         index += trials_each
         worst = max(worst, code)
         if runtime.stop_reason.startswith("signal"):
             break
     return ExitCode(worst)
+
+
+def _record_runtime_figures(records: RunRecords, spec: TrialSpec | None, trials: list[int]) -> None:
+    """Keep each configuration's simulator, camera, perception and control figures (each runtime
+    overwrites the run-wide ones) and summarise them in ``summary.json``'s ``runtime``, so a run
+    degraded by a busy machine shows it: the physics fell behind the wall clock (real-time factor
+    below 1), perception results came late, control cycles overran."""
+    ex = records.extra
+    entry: dict[str, Any] = {"trials": trials, "object": spec.object if spec else "",
+                             "load_avg_1min": os.getloadavg()[0]}
+    for key in ("sim", "cameras", "perception", "control"):
+        if key in ex:
+            entry[key] = ex[key]
+    configs = ex.setdefault("configurations", [])
+    configs.append(entry)
+    ex["runtime"] = runtime_summary(configs)
+    records.write_summary()
+
+
+def runtime_summary(configs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The worst and the median of the per-configuration figures."""
+    def values(section: str, key: str) -> list[float]:
+        out = []
+        for c in configs:
+            v = (c.get(section) or {}).get(key)
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                out.append(float(v))
+        return out
+
+    def spread(vals: list[float], worst: str) -> dict[str, float] | None:
+        if not vals:
+            return None
+        return {"median": float(statistics.median(vals)), "worst": float(min(vals) if worst == "min" else max(vals))}
+
+    cams = [c.get("cameras") or {} for c in configs]
+    frames = sum(sum((c.get("frames_per_camera") or {}).values()) for c in cams)
+    return {
+        "configurations": len(configs),
+        "load_avg_1min": spread([float(c["load_avg_1min"]) for c in configs], "max"),
+        "sim_realtime_factor": spread(values("sim", "realtime_factor"), "min"),
+        "sim_physics_speedup": spread(values("sim", "physics_speedup"), "min"),
+        "sim_skipped_s": float(sum(values("sim", "skipped_s"))),
+        "perception_latency_p50_ms": spread(values("perception", "latency_p50_ms"), "max"),
+        "perception_latency_p95_ms": spread(values("perception", "latency_p95_ms"), "max"),
+        "control_period_p99_ms": spread(values("control", "period_p99_ms"), "max"),
+        "control_period_max_ms": spread(values("control", "period_max_ms"), "max"),
+        "control_overruns": int(sum(values("control", "overruns"))),
+        "control_cycles": int(sum(values("control", "cycles"))),
+        "stereo_frames": int(sum(c.get("stereo_frames") or 0 for c in cams)),
+        "unmatched_frames": int(sum(c.get("unmatched_frames") or 0 for c in cams)),
+        "camera_frames": int(frames),
+        "sync_problems": [c.get("sync_problem") for c in cams if c.get("sync_problem")],
+    }
 
 
 def validate_object(name: str | None) -> None:

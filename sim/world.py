@@ -371,6 +371,8 @@ class World:
         self._wall0 = clock()
         self._sim0 = 0.0
         self._busy_s = 0.0
+        self._started_wall_s, self._started_sim_s = self._wall0, 0.0
+        self._stopped_wall_s: float | None = None
         self.reset_trial(seed=seed, style=style, location=location)
 
     # ------------------------------------------------------------------ model bookkeeping
@@ -453,6 +455,7 @@ class World:
         self._running.set()
         self._wall0 = self.clock()
         self._sim0 = float(self.data.time)
+        self._started_wall_s, self._started_sim_s = self._wall0, self._sim0
         self._thread = threading.Thread(target=self._run, name="mujoco-world", daemon=True)
         self._thread.start()
 
@@ -464,6 +467,8 @@ class World:
         """Stop the world thread. Idempotent."""
         self._running.clear()
         th, self._thread = self._thread, None
+        if th is not None:
+            self._stopped_wall_s = self.clock()
         if th is not None:
             th.join(timeout=2.0)
 
@@ -503,10 +508,20 @@ class World:
                 self._step_locked()
 
     def realtime_stats(self) -> dict[str, float]:
-        """Sim seconds per wall second of stepping (the real-time factor of the physics alone)."""
+        """How well the world kept to the wall clock since ``start()``.
+
+        ``realtime_factor``: sim seconds per wall second (1.0 when the physics kept up; below 1
+        when the world fell behind and skipped, ``skipped_s`` in all, ``lag_events`` times);
+        ``physics_speedup``: sim seconds per second the world thread spent stepping (the headroom
+        of the physics alone; below 1 the machine cannot run the cell in real time).
+        """
         sim_s = self._steps * self.dt
-        return {"steps": float(self._steps), "busy_s": self._busy_s,
-                "realtime_factor": sim_s / self._busy_s if self._busy_s > 0 else float("nan"),
+        end_s = self._stopped_wall_s if self._stopped_wall_s is not None else self.clock()
+        wall_s = end_s - self._started_wall_s if self._steps else 0.0
+        advanced_s = float(self.data.time) - self._started_sim_s
+        return {"steps": float(self._steps), "busy_s": self._busy_s, "wall_s": wall_s,
+                "realtime_factor": advanced_s / wall_s if wall_s > 0 else float("nan"),
+                "physics_speedup": sim_s / self._busy_s if self._busy_s > 0 else float("nan"),
                 "lag_events": float(self.lag_events), "skipped_s": self.skipped_s}
 
     # ------------------------------------------------------------------ one step (lock held)
