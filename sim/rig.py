@@ -37,6 +37,10 @@ log = logging.getLogger(__name__)
 VIEW_QUEUE_FRAMES = 2
 # How often the rig's waits look at the stop flag (s).
 POLL_S = 0.05
+# The first frame waits at least this long (s): each view makes its GL context then, which on a
+# busy machine took longer than cameras.frame_timeout_s (a RealSense pipeline, too, takes a while
+# to start streaming).
+START_TIMEOUT_S = 15.0
 
 
 class RigCamera(Camera):
@@ -48,6 +52,7 @@ class RigCamera(Camera):
         self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=VIEW_QUEUE_FRAMES)
         self.dropped = 0  # frames rendered but replaced before the reader took them
         self.render_s: list[float] = []
+        self._started = False
 
     def open(self) -> None:
         self.rig.open(self)
@@ -55,6 +60,8 @@ class RigCamera(Camera):
     def read(self, timeout_s: float) -> CameraFrame:
         """The next frame of this view. Raises ``TimeoutError`` after ``timeout_s`` without one and
         ``HardwareError`` when the rig has failed."""
+        if not self._started:
+            timeout_s = max(timeout_s, START_TIMEOUT_S)
         t_end = time.monotonic() + timeout_s
         while True:
             if self.rig.error is not None:
@@ -63,9 +70,11 @@ class RigCamera(Camera):
             if left <= 0:
                 raise TimeoutError(f"{self!r}: no frame within {timeout_s} s")
             try:
-                return self._frames.get(timeout=min(POLL_S, left))
+                frame = self._frames.get(timeout=min(POLL_S, left))
             except queue.Empty:
                 continue
+            self._started = True
+            return frame
 
     def deliver(self, frame: CameraFrame, render_s: float) -> None:
         """Called on the view's render thread: keep the newest frames, drop the oldest."""
