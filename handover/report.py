@@ -118,7 +118,11 @@ def _runtime_lines(rt: dict[str, Any] | None) -> list[str]:
             f"| {spread('load_avg_1min')} | {spread('sim_realtime_factor')} | {spread('sim_physics_speedup')} | "
             f"{spread('perception_latency_p95_ms', 0)} | {spread('control_period_p99_ms', 1)} | "
             f"{rt.get('control_overruns', '-')} of {rt.get('control_cycles', '-')} | "
-            f"{rt.get('stereo_frames', '-')} / {rt.get('camera_frames', '-')} |", ""]
+            f"{rt.get('stereo_frames', '-')} / {rt.get('camera_frames', '-')} |", "",
+            f"Configurations the machine degraded (the physics below real time, frames older than the "
+            f"state machine acts on, control overruns): {rt.get('degraded_configurations', 0)} of "
+            f"{rt.get('configurations', 0)}; each one's reasons are in `summary.json` (`configurations[].degraded`).",
+            ""]
 
 
 def _events(run_dir: Path) -> list[dict[str, Any]]:

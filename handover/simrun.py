@@ -124,7 +124,8 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
             code = ExitCode.TASK_FAILED
         finally:
             stop_world()
-        _record_runtime_figures(records, spec, list(range(index, index + trials_each)))
+        _record_runtime_figures(records, spec, list(range(index, index + trials_each)),
+                                target_max_age_s=cfg.task.target_max_age_s)
         index += trials_each
         worst = max(worst, code)
         if runtime.stop_reason.startswith("signal"):
@@ -132,7 +133,34 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
     return ExitCode(worst)
 
 
-def _record_runtime_figures(records: RunRecords, spec: TrialSpec | None, trials: list[int]) -> None:
+# A configuration counts as degraded by the machine when the physics ran below this real-time
+# factor, or control cycles overran more often than this fraction.
+DEGRADED_REALTIME_FACTOR = 0.95
+DEGRADED_OVERRUN_FRACTION = 0.01
+
+
+def degraded_reasons(entry: dict[str, Any], target_max_age_s: float) -> list[str]:
+    """Why a configuration's figures say the machine, not the method, limited it (empty: it did not)."""
+    out = []
+    sim = entry.get("sim") or {}
+    rtf = sim.get("realtime_factor")
+    if isinstance(rtf, (int, float)) and math.isfinite(rtf) and rtf < DEGRADED_REALTIME_FACTOR:
+        out.append(f"the physics ran at {rtf:.2f} of real time")
+    render_ms = max([v for v in (sim.get("render_ms") or {}).values() if isinstance(v, (int, float))
+                     and math.isfinite(v)], default=0.0)
+    p95 = (entry.get("perception") or {}).get("latency_p95_ms")
+    if isinstance(p95, (int, float)) and render_ms + p95 > target_max_age_s * 1e3:
+        out.append(f"frames were {render_ms + p95:.0f} ms old when perceived (render {render_ms:.0f} ms + perception "
+                   f"p95 {p95:.0f} ms), past task.target_max_age_s ({target_max_age_s * 1e3:.0f} ms)")
+    ctl = entry.get("control") or {}
+    cycles, overruns = ctl.get("cycles") or 0, ctl.get("overruns") or 0
+    if cycles and overruns / cycles > DEGRADED_OVERRUN_FRACTION:
+        out.append(f"{overruns / cycles:.0%} of control cycles overran")
+    return out
+
+
+def _record_runtime_figures(records: RunRecords, spec: TrialSpec | None, trials: list[int], *,
+                            target_max_age_s: float = 0.3) -> None:
     """Keep each configuration's simulator, camera, perception and control figures (each runtime
     overwrites the run-wide ones) and summarise them in ``summary.json``'s ``runtime``, so a run
     degraded by a busy machine shows it: the physics fell behind the wall clock (real-time factor
@@ -143,6 +171,7 @@ def _record_runtime_figures(records: RunRecords, spec: TrialSpec | None, trials:
     for key in ("sim", "cameras", "perception", "control"):
         if key in ex:
             entry[key] = ex[key]
+    entry["degraded"] = degraded_reasons(entry, target_max_age_s)
     configs = ex.setdefault("configurations", [])
     configs.append(entry)
     ex["runtime"] = runtime_summary(configs)
@@ -182,6 +211,7 @@ def runtime_summary(configs: list[dict[str, Any]]) -> dict[str, Any]:
         "unmatched_frames": int(sum(c.get("unmatched_frames") or 0 for c in cams)),
         "camera_frames": int(frames),
         "sync_problems": [c.get("sync_problem") for c in cams if c.get("sync_problem")],
+        "degraded_configurations": sum(1 for c in configs if c.get("degraded")),
     }
 
 

@@ -53,3 +53,8 @@ def test_each_configuration_keeps_its_figures_and_the_summary_shows_the_worst(tm
     assert rt["control_period_p99_ms"]["worst"] == 31.0 and rt["control_overruns"] == 3
     assert rt["stereo_frames"] == 120 and rt["camera_frames"] == 244
     assert rt["load_avg_1min"]["worst"] >= 0.0
+    # The second configuration's frames were older than the state machine acts on: degraded, and why.
+    assert summary["configurations"][0]["degraded"] == []
+    reasons = summary["configurations"][1]["degraded"]
+    assert any("0.62 of real time" in r for r in reasons) and any("target_max_age_s" in r for r in reasons)
+    assert rt["degraded_configurations"] == 1
