@@ -71,6 +71,7 @@ SPEED_SMOOTHING = 0.6
 PLACE_OVER_SPOT_M = 0.02
 # After the control loop's force guard stopped the arm, the fingers open once it is this slow (m/s).
 GUARD_STILL_MPS = 0.005
+GUARD_SETTLE_S = 0.5
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
 
@@ -198,6 +199,7 @@ class HandoverTask:
         self._place_tare_n = 0.0
         self._place_above_z_m = float("nan")
         self._arm_guard = False  # the control loop watches the set-down force (Arm.set_force_guard)
+        self._guard_seen_s: float | None = None  # when the state machine first saw it tripped
         self._tracking_retries = 0  # per state, see _after_tracking_error
 
     async def _after_state_change(self, event: Any) -> None:
@@ -595,8 +597,12 @@ class HandoverTask:
         self._command_move(T)
 
     async def _step_guard_tripped(self, arm: ArmState) -> None:
-        """The control loop stopped the arm on the table's push: open once it stands still."""
-        if arm.tcp_speed_mps > GUARD_STILL_MPS:
+        """The control loop stopped the arm on the table's push: open once it stands still (or
+        after GUARD_SETTLE_S, should the speed reading never quite reach zero)."""
+        now = self.clock()
+        if self._guard_seen_s is None:
+            self._guard_seen_s = now
+        if arm.tcp_speed_mps > GUARD_STILL_MPS and now - self._guard_seen_s < GUARD_SETTLE_S:
             return
         if self._place_phase == "above":
             self._place_above_z_m = float(self._move_T[2, 3]) if self._move_T is not None else float("nan")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import concurrent.futures
 import json
 import time
@@ -308,3 +309,42 @@ async def test_without_a_force_reading_the_fingers_open_above_the_table(tmp_path
     rel = _release(events)
     assert rel["where"] == "above the table"
     assert rel["z_m"] == pytest.approx(0.05 + TaskConfig().place_clearance_m, abs=TaskConfig().reach_pos_tol_m)
+
+
+class GuardedFakeArm(FakeArm):
+    """A FakeArm whose control loop has the force guard: it stops where the push crosses the limit."""
+
+    def __init__(self, *a, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.guard: tuple[float, float] | None = None
+        self.tripped_n: float | None = None
+        self.guard_calls: list[float | None] = []
+
+    def set_force_guard(self, limit_n, tare_n=0.0) -> bool:
+        self.guard_calls.append(limit_n)
+        self.guard = None if limit_n is None else (limit_n, tare_n)
+        self.tripped_n = None
+        return True
+
+    def state(self):
+        st = super().state()
+        if self.guard is not None and st.tcp_force_base_n is not None:
+            push = abs(float(st.tcp_force_base_n[2]) - self.guard[1])
+            if push >= self.guard[0]:
+                with self._lock:
+                    self.target = self.T.copy()  # stopped within the control cycle
+                self.guard, self.tripped_n = None, push
+        return dataclasses.replace(st, force_guard_n=self.tripped_n)
+
+
+async def test_the_set_down_opens_only_after_the_control_loop_stopped_the_arm_on_the_table(tmp_path: Path) -> None:
+    arm = GuardedFakeArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.5)
+    arm.table_contact_z_m = 0.065
+    out, path, arm, gripper, events = await run(tmp_path, person_with_a_cup(0.05), arm=arm, place_clearance_m=0.02)
+    assert out.outcome == "delivered", out
+    rel = _release(events)
+    assert "stopped by the control loop" in rel["where"], rel
+    assert rel["speed_mps"] <= 0.005  # the fingers open on a still arm
+    assert 0.065 - 0.0025 - 0.001 <= rel["z_m"] <= 0.065
+    # Armed for the set-down, disarmed once released (homing must not stop on a brush).
+    assert arm.guard_calls[0] == TaskConfig().place_contact_force_n and arm.guard_calls[-1] is None
