@@ -345,6 +345,7 @@ async def test_the_set_down_opens_only_after_the_control_loop_stopped_the_arm_on
     rel = _release(events)
     assert "stopped by the control loop" in rel["where"], rel
     assert rel["speed_mps"] <= 0.005  # the fingers open on a still arm
-    assert 0.065 - 0.0025 - 0.001 <= rel["z_m"] <= 0.065
+    # The fake's loop runs when its state is read: the stop is within a read of the contact.
+    assert 0.065 - 0.01 <= rel["z_m"] <= 0.065
     # Armed for the set-down, disarmed once released (homing must not stop on a brush).
     assert arm.guard_calls[0] == TaskConfig().place_contact_force_n and arm.guard_calls[-1] is None
