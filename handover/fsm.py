@@ -69,6 +69,8 @@ HAND_OVERLAP_M = 0.011
 SPEED_SMOOTHING = 0.6
 # Within this (m, horizontally) of the set-down spot, the table pushing back ends the carry.
 PLACE_OVER_SPOT_M = 0.02
+# Within this (m, horizontally) of it the control loop's force guard is armed for the carry's end.
+PLACE_GUARD_RADIUS_M = 0.05
 # After the control loop's force guard stopped the arm, the fingers open once it is this slow (m/s).
 GUARD_STILL_MPS = 0.005
 GUARD_SETTLE_S = 0.5
@@ -567,8 +569,12 @@ class HandoverTask:
         if guarded and push_n is not None and T_above is not None:
             # The foot can meet the table before the pose above (the reconstruction put it too
             # high): over the set-down spot, the table pushing back ends the move there.
-            over_spot = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - T_above[:2, 3])) <= PLACE_OVER_SPOT_M
-            if over_spot and not self._arm_guard:
+            from_spot_m = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - T_above[:2, 3]))
+            over_spot = from_spot_m <= PLACE_OVER_SPOT_M
+            if from_spot_m <= PLACE_GUARD_RADIUS_M and not self._arm_guard:
+                # Armed before the arm is over the spot: a carry that arrives fast with the foot
+                # already low (an object that slipped in the fingers) met the table at 0.4-0.9 m/s
+                # on a busy machine before the tick-rate check below saw it.
                 self._arm_guard = self.arm.set_force_guard(self.cfg.place_contact_force_n, self._place_tare_n)
             if over_spot and push_n >= self.cfg.place_contact_force_n:
                 self.arm.hold()
