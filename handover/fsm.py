@@ -74,6 +74,12 @@ PLACE_GUARD_RADIUS_M = 0.05
 # After the control loop's force guard stopped the arm, the fingers open once it is this slow (m/s).
 GUARD_STILL_MPS = 0.005
 GUARD_SETTLE_S = 0.5
+# Stopped with the table pushing back by more than this fraction of task.place_contact_force_n,
+# the arm eases off upwards, at this fraction of the set-down speed and at most this far (m),
+# until the push falls to it; then the fingers open.
+UNLOAD_FRACTION = 0.5
+UNLOAD_SPEED_FRACTION = 0.25
+UNLOAD_MAX_M = 0.01
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
 
@@ -202,6 +208,7 @@ class HandoverTask:
         self._place_above_z_m = float("nan")
         self._arm_guard = False  # the control loop watches the set-down force (Arm.set_force_guard)
         self._guard_seen_s: float | None = None  # when the state machine first saw it tripped
+        self._guard_where = ""
         self._tracking_retries = 0  # per state, see _after_tracking_error
 
     async def _after_state_change(self, event: Any) -> None:
@@ -563,6 +570,9 @@ class HandoverTask:
         if self._place_phase == "lowering":
             await self._step_lowering(now, arm)
             return
+        if self._place_phase == "unloading":
+            await self._step_unloading(now, arm)
+            return
         push_n = self._table_push_n(arm)
         guarded = push_n is not None and self.cfg.place_contact_force_n > 0 and self._object_below_tcp_m is not None
         T_above = self._move_T
@@ -613,7 +623,29 @@ class HandoverTask:
         if self._place_phase == "above":
             self._place_above_z_m = float(self._move_T[2, 3]) if self._move_T is not None else float("nan")
         where = "on the table" if self._place_phase == "lowering" else "on the table before the pose above"
-        self._release(arm, f"{where} ({arm.force_guard_n:.1f} N, stopped by the control loop)")
+        self._guard_where = f"{where} ({arm.force_guard_n:.1f} N, stopped by the control loop)"
+        push_n = self._table_push_n(arm)
+        self._disarm_guard()
+        if push_n is None or push_n <= UNLOAD_FRACTION * self.cfg.place_contact_force_n:
+            self._release(arm, self._guard_where)
+            return
+        # Still pressed onto the table (on a busy machine a control cycle ran late and the push
+        # reached tens to hundreds of newtons): ease off before opening, or the released contact
+        # kicks a tall object over (a bottle pressed with 74 N fell).
+        self._place_phase = "unloading"
+        T = arm.T_base_tcp.copy()
+        T[2, 3] += UNLOAD_MAX_M
+        self.arm.set_speed_factor(self.cfg.place_speed_factor * UNLOAD_SPEED_FRACTION)
+        self._command_move(T)
+
+    async def _step_unloading(self, now: float, arm: ArmState) -> None:
+        push_n = self._table_push_n(arm)
+        # The move's own tolerance (reach_pos_tol_m) is wider than the way up: judge the height.
+        top = self._move_T is None or float(arm.T_base_tcp[2, 3]) >= float(self._move_T[2, 3]) - 1e-3
+        if push_n is None or push_n <= UNLOAD_FRACTION * self.cfg.place_contact_force_n or top or \
+                self._time_in_state(now) > self.cfg.move_timeout_s:
+            self.arm.hold()
+            self._release(arm, f"{self._guard_where}, eased off to {push_n or 0.0:.1f} N")
 
     def _disarm_guard(self) -> None:
         if self._arm_guard:

@@ -344,8 +344,10 @@ async def test_the_set_down_opens_only_after_the_control_loop_stopped_the_arm_on
     assert out.outcome == "delivered", out
     rel = _release(events)
     assert "stopped by the control loop" in rel["where"], rel
-    assert rel["speed_mps"] <= 0.005  # the fingers open on a still arm
-    # The fake's loop runs when its state is read: the stop is within a read of the contact.
-    assert 0.065 - 0.01 <= rel["z_m"] <= 0.065
+    # The fake's loop runs when its state is read, so the stop overshoots by up to a read; the arm
+    # then eases off until the push is half the guard's limit (1.25 mm into the fake table) and
+    # opens there, the foot just on the table.
+    assert "eased off" in rel["where"], rel
+    assert 0.065 - 0.00125 - 0.001 <= rel["z_m"] <= 0.065
     # Armed for the set-down, disarmed once released (homing must not stop on a brush).
     assert arm.guard_calls[0] == TaskConfig().place_contact_force_n and arm.guard_calls[-1] is None
