@@ -100,11 +100,12 @@ class Arm(ABC):
     def hold(self) -> None:
         """Decelerate to a stop within the limits and hold there (the setpoint becomes the stop pose)."""
 
-    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0) -> bool:
+    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0, *, below: bool = False) -> bool:
         """Arm (``limit_n``) or disarm (None) a guarded stop: once the vertical TCP force differs
-        from ``tare_n`` by ``limit_n`` or more, the control loop stops the arm where it is within
-        that cycle and reports the change in ``ArmState.force_guard_n``. Never blocks. Returns
-        False where the arm has no such guard (the caller then watches the force itself)."""
+        from ``tare_n`` by ``limit_n`` or more (with ``below``: by less than ``limit_n``, a push
+        that has eased off), the control loop stops the arm where it is within that cycle and
+        reports the change in ``ArmState.force_guard_n``. Never blocks. Returns False where the
+        arm has no such guard (the caller then watches the force itself)."""
         return False
 
     @abstractmethod

@@ -121,7 +121,7 @@ class ServoArm(Arm):
         self._hand: _HandPoints | None = None
         self._app_factor = 1.0
         # The force guard: (limit N, tare N) while armed; the change that tripped it, once it has.
-        self._guard: tuple[float, float] | None = None
+        self._guard: tuple[float, float, bool] | None = None  # limit N, tare N, trip below the limit
         self._guard_tripped_n: float | None = None
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
@@ -246,11 +246,11 @@ class ServoArm(Arm):
         with self._lock:
             self._setpoint = None
 
-    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0) -> bool:
+    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0, *, below: bool = False) -> bool:
         if limit_n is not None and not (math.isfinite(limit_n) and limit_n > 0 and math.isfinite(tare_n)):
             raise ValueError(f"set_force_guard needs a positive finite limit and a finite tare, got {limit_n}, {tare_n}")
         with self._lock:
-            self._guard = None if limit_n is None else (float(limit_n), float(tare_n))
+            self._guard = None if limit_n is None else (float(limit_n), float(tare_n), bool(below))
             self._guard_tripped_n = None
         return True
 
@@ -265,7 +265,7 @@ class ServoArm(Arm):
         if guard is None or force is None:
             return
         push_n = abs(float(force[2]) - guard[1])
-        if push_n < guard[0]:
+        if (push_n >= guard[0]) == guard[2]:
             return
         with self._lock:
             if self._guard is None:

@@ -620,6 +620,10 @@ class HandoverTask:
             self._guard_seen_s = now
         if arm.tcp_speed_mps > GUARD_STILL_MPS and now - self._guard_seen_s < GUARD_SETTLE_S:
             return
+        if self._place_phase == "unloading":  # eased off: the control loop stopped the way up
+            push_n = self._table_push_n(arm)
+            self._release(arm, f"{self._guard_where}, eased off to {push_n or 0.0:.1f} N")
+            return
         if self._place_phase == "above":
             self._place_above_z_m = float(self._move_T[2, 3]) if self._move_T is not None else float("nan")
         where = "on the table" if self._place_phase == "lowering" else "on the table before the pose above"
@@ -631,11 +635,15 @@ class HandoverTask:
             return
         # Still pressed onto the table (on a busy machine a control cycle ran late and the push
         # reached tens to hundreds of newtons): ease off before opening, or the released contact
-        # kicks a tall object over (a bottle pressed with 74 N fell).
+        # kicks a tall object over (a bottle pressed with 74 N fell). The control loop stops the
+        # way up as the push falls (lifting the object off the table and dropping it is no better).
         self._place_phase = "unloading"
         T = arm.T_base_tcp.copy()
         T[2, 3] += UNLOAD_MAX_M
         self.arm.set_speed_factor(self.cfg.place_speed_factor * UNLOAD_SPEED_FRACTION)
+        self._arm_guard = self.arm.set_force_guard(UNLOAD_FRACTION * self.cfg.place_contact_force_n,
+                                                   self._place_tare_n, below=True)
+        self._guard_seen_s = None
         self._command_move(T)
 
     async def _step_unloading(self, now: float, arm: ArmState) -> None:

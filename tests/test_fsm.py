@@ -320,9 +320,9 @@ class GuardedFakeArm(FakeArm):
         self.tripped_n: float | None = None
         self.guard_calls: list[float | None] = []
 
-    def set_force_guard(self, limit_n, tare_n=0.0) -> bool:
+    def set_force_guard(self, limit_n, tare_n=0.0, *, below=False) -> bool:
         self.guard_calls.append(limit_n)
-        self.guard = None if limit_n is None else (limit_n, tare_n)
+        self.guard = None if limit_n is None else (limit_n, tare_n, below)
         self.tripped_n = None
         return True
 
@@ -330,7 +330,7 @@ class GuardedFakeArm(FakeArm):
         st = super().state()
         if self.guard is not None and st.tcp_force_base_n is not None:
             push = abs(float(st.tcp_force_base_n[2]) - self.guard[1])
-            if push >= self.guard[0]:
+            if (push >= self.guard[0]) != self.guard[2]:
                 with self._lock:
                     self.target = self.T.copy()  # stopped within the control cycle
                 self.guard, self.tripped_n = None, push

@@ -354,6 +354,17 @@ def test_the_force_guard_stops_the_arm_within_a_cycle_of_the_table_pushing_back(
         assert st.force_guard_n is not None and 5.0 <= st.force_guard_n < 25.0
         assert pressed_m < 0.002, f"the arm ran {pressed_m * 1000:.1f} mm into the table"
         assert "force_guard" in {e.kind for e in arm.drain_events()}
+        # Easing off: a guard that trips once the push falls below 2.5 N stops the way up while
+        # the foot still rests on the table (not lifted off it).
+        assert arm.set_force_guard(2.5, 0.0, below=True)
+        arm.set_speed_factor(0.05)
+        arm.set_target(offset(st.T_base_tcp, [0.0, 0.0, 0.01]), stamp_s=time.monotonic())
+        assert wait_until(lambda: arm.state().force_guard_n is not None, 3.0)
+        assert wait_until(lambda: arm.state().tcp_speed_mps < 1e-3, 1.0)
+        time.sleep(0.1)
+        st = arm.state()
+        left_m = backend.table_z_m - float(st.T_base_tcp[2, 3])
+        assert 0.0 <= left_m < 2.5 / stiffness_n_per_m + 0.0005, f"{left_m * 1000:.2f} mm into the table"
         # Disarmed, the report clears; a new move is accepted again.
         arm.set_force_guard(None)
         assert wait_until(lambda: arm.state().force_guard_n is None, 0.5)
