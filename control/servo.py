@@ -120,6 +120,9 @@ class ServoArm(Arm):
         self._seq = 0
         self._hand: _HandPoints | None = None
         self._app_factor = 1.0
+        # The force guard: (limit N, tare N) while armed; the change that tripped it, once it has.
+        self._guard: tuple[float, float, bool] | None = None  # limit N, tare N, trip below the limit
+        self._guard_tripped_n: float | None = None
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._close_lock = threading.Lock()
@@ -242,6 +245,37 @@ class ServoArm(Arm):
     def hold(self) -> None:
         with self._lock:
             self._setpoint = None
+
+    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0, *, below: bool = False) -> bool:
+        if limit_n is not None and not (math.isfinite(limit_n) and limit_n > 0 and math.isfinite(tare_n)):
+            raise ValueError(f"set_force_guard needs a positive finite limit and a finite tare, got {limit_n}, {tare_n}")
+        with self._lock:
+            self._guard = None if limit_n is None else (float(limit_n), float(tare_n), bool(below))
+            self._guard_tripped_n = None
+        return True
+
+    def _check_force_guard(self, sample: RobotSample) -> None:
+        """In the control thread, before the setpoint is read: a tripped guard stops the arm at
+        the measured pose this cycle. A deceleration within the motion limits would run on for
+        several millimetres (about 6 mm from 0.12 m/s), pressing a set-down object into the table
+        with tens of newtons; the 50 Hz state machine noticing it even later made that 30-180 N
+        (measured in the sim), enough to tip a bottle over as the fingers opened."""
+        guard = self._guard
+        force = sample.tcp_force_base_n
+        if guard is None or force is None:
+            return
+        push_n = abs(float(force[2]) - guard[1])
+        if (push_n >= guard[0]) == guard[2]:
+            return
+        with self._lock:
+            if self._guard is None:
+                return
+            self._guard = None
+            self._guard_tripped_n = push_n
+            self._setpoint = None
+        self._reset_trajectory(sample)
+        self._events.add("force_guard", f"the TCP force changed by {push_n:.1f} N (guard {guard[0]:.1f} N): the arm stops",
+                         {"push_n": push_n, "limit_n": guard[0]}, always=True)
 
     def state(self) -> ArmState:
         s = self._state
@@ -414,6 +448,7 @@ class ServoArm(Arm):
     def _cycle(self, sample: RobotSample, closing: bool) -> tuple[bool, float]:
         """One normal cycle. Returns (at rest with the trajectory finished, Ruckig time in us)."""
         now = self._clock()
+        self._check_force_guard(sample)
         with self._lock:
             sp = self._setpoint
             hand = self._hand
@@ -428,12 +463,7 @@ class ServoArm(Arm):
         near_ok = sp.near_hand_ok if sp is not None else False
         hand_cap = self._cap_lin_mps
         if hand is not None:
-            if now - hand.stamp_s > self._scfg.hand_points_max_age_s:
-                self._events.add(
-                    "hand_points_stale",
-                    f"hand points are {now - hand.stamp_s:.2f} s old; the hand zone keeps using them",
-                    {"age_s": now - hand.stamp_s},
-                )
+            stale = now - hand.stamp_s > self._scfg.hand_points_max_age_s
             d = nearest_distance_m(p_cmd, hand.points_base)
             d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_s
             hand_cap = hand_speed_cap_mps(
@@ -452,7 +482,18 @@ class ServoArm(Arm):
                 hand_cap = min(self._scfg.hand_slow_speed_mps, self._cap_lin_mps)
                 self._events.add("hand_retreat", f"retreating from the hand at up to {hand_cap:.3f} m/s, {d:.3f} m from it",
                                  {"cap_mps": hand_cap, "distance_m": d})
-            if hand_cap < self._cap_lin_mps:
+            if stale:
+                # Old points say where the hand was, not where it is: it may have followed the
+                # arm. Nowhere faster than the zone's speed until the hand is seen again (the
+                # braking curve near the old points still applies).
+                hand_cap = min(hand_cap, self._scfg.hand_slow_speed_mps)
+                self._events.add(
+                    "hand_points_stale",
+                    f"hand points are {now - hand.stamp_s:.2f} s old; the arm moves at most at the hand zone's "
+                    f"speed ({self._scfg.hand_slow_speed_mps:.2f} m/s) until the hand is seen again",
+                    {"age_s": now - hand.stamp_s, "cap_mps": hand_cap},
+                )
+            elif hand_cap < self._cap_lin_mps:
                 self._events.add("hand_speed_cap", f"TCP speed capped to {hand_cap:.3f} m/s, {d:.3f} m from the hand", {"cap_mps": hand_cap, "distance_m": d})
         factor = combine_speed_factors(app_factor, hand_cap / self._cap_lin_mps)
         cap_lin = self._cap_lin_mps * factor
@@ -631,4 +672,5 @@ class ServoArm(Arm):
             speed_factor=factor,
             joints_rad=sample.joints_rad,
             tcp_force_base_n=sample.tcp_force_base_n,
+            force_guard_n=self._guard_tripped_n,
         )

@@ -69,6 +69,17 @@ HAND_OVERLAP_M = 0.011
 SPEED_SMOOTHING = 0.6
 # Within this (m, horizontally) of the set-down spot, the table pushing back ends the carry.
 PLACE_OVER_SPOT_M = 0.02
+# Within this (m, horizontally) of it the control loop's force guard is armed for the carry's end.
+PLACE_GUARD_RADIUS_M = 0.05
+# After the control loop's force guard stopped the arm, the fingers open once it is this slow (m/s).
+GUARD_STILL_MPS = 0.005
+GUARD_SETTLE_S = 0.5
+# Stopped with the table pushing back by more than this fraction of task.place_contact_force_n,
+# the arm eases off upwards, at this fraction of the set-down speed and at most this far (m),
+# until the push falls to it; then the fingers open.
+UNLOAD_FRACTION = 0.5
+UNLOAD_SPEED_FRACTION = 0.25
+UNLOAD_MAX_M = 0.01
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
 
@@ -124,6 +135,10 @@ class HandoverTask:
 
     ``clock`` gives seconds on the same clock as the perception timestamps. The gripper is only
     ever called on ``gripper_executor`` (one thread), so its blocking calls never touch the loop.
+    ``perception_problem`` says why no perception result comes, when the runtime knows (e.g.
+    "cameras out of sync by 45 ms ..."); the aborts for missing or stale results then name it.
+    The hand zone's hand points reach the arm from the perception worker in every state, not
+    from here.
     """
 
     def __init__(
@@ -136,6 +151,7 @@ class HandoverTask:
         records: RunRecords,
         clock: Callable[[], float],
         gripper_executor: concurrent.futures.Executor,
+        perception_problem: Callable[[], str | None] | None = None,
     ) -> None:
         self.cfg = cfg
         self.arm = arm
@@ -144,6 +160,7 @@ class HandoverTask:
         self.records = records
         self.clock = clock
         self._executor = gripper_executor
+        self._perception_problem = perception_problem
         self.machine = AsyncMachine(
             model=self,
             states=STATES,
@@ -189,6 +206,9 @@ class HandoverTask:
         self._place_phase = "above"
         self._place_tare_n = 0.0
         self._place_above_z_m = float("nan")
+        self._arm_guard = False  # the control loop watches the set-down force (Arm.set_force_guard)
+        self._guard_seen_s: float | None = None  # when the state machine first saw it tripped
+        self._guard_where = ""
         self._tracking_retries = 0  # per state, see _after_tracking_error
 
     async def _after_state_change(self, event: Any) -> None:
@@ -239,7 +259,9 @@ class HandoverTask:
 
     def on_enter_homing(self, event: Any) -> None:
         self.arm.set_speed_factor(1.0)  # the set-down's slow descent ends here on every path
-        self.arm.set_hand_points(None, self.clock())
+        self._disarm_guard()
+        # The hand points stay: the perception worker keeps them fresh while the hand is seen, and
+        # after an abort the hand may still be at the fingers.
         self._home_waypoints = [self.home_T]
         if self._fingers_engaged:
             # The fingers are around an object (just released on the table, or in the person's
@@ -339,21 +361,20 @@ class HandoverTask:
         """The target to act on in a tracking state, or None after holding/aborting as the rules say."""
         tgt, fresh = self._read_target(now)
         if now - self._last_valid_s > self.cfg.no_object_timeout_s:
-            await self.abort(reason=f"no hand-object pair in every view with a valid triangulation for "
-                                    f"{self.cfg.no_object_timeout_s:.0f} s")
+            await self.abort(reason=self._no_pair_reason())
             return None
         if tgt is None:
+            problem = self._problem()
             if self._hold_since_s is None:
                 self._hold_since_s = now
                 self.arm.hold()
                 why = "no valid hand-object pair" if fresh else "perception result stale"
-                self.records.event("hold", state=self.state, reason=why)
+                self.records.event("hold", state=self.state, reason=f"{problem}: {why}" if problem else why)
             elif not fresh and now - self._hold_since_s > self.cfg.stale_timeout_s:
-                await self.abort(reason=f"perception stale for {now - self._hold_since_s:.1f} s")
+                why = f"perception stale for {now - self._hold_since_s:.1f} s"
+                await self.abort(reason=f"{problem}: {why}" if problem else why)
             return None
         self._hold_since_s = None
-        if tgt.hand_points_base is not None:
-            self.arm.set_hand_points(tgt.hand_points_base, tgt.t_s)
         if tgt.valid and tgt.object_centroid_base is not None:
             # Only validated (triangulated) centroids count: a kept grasp re-anchored on the wrist
             # says nothing new about where the object is.
@@ -370,6 +391,17 @@ class HandoverTask:
                 return None
         self._last_target = tgt
         return tgt
+
+    def _problem(self) -> str | None:
+        return self._perception_problem() if self._perception_problem is not None else None
+
+    def _no_pair_reason(self) -> str:
+        """The 10 s rule's reason: the cameras' own failure when the runtime knows of one."""
+        problem = self._problem()
+        if problem:
+            return problem
+        return (f"no hand-object pair in every view with a valid triangulation for "
+                f"{self.cfg.no_object_timeout_s:.0f} s")
 
     def _after_tracking_error(self) -> None:
         """The control thread dropped the setpoint because the arm fell behind it (a joint at its
@@ -419,8 +451,7 @@ class HandoverTask:
         if tgt is not None and tgt.valid:
             await self.object_seen(reason=f"hand-object pair in frame {tgt.frame_index}")
         elif now - self._last_valid_s > self.cfg.no_object_timeout_s:
-            await self.abort(reason=f"no hand-object pair in every view with a valid triangulation for "
-                                    f"{self.cfg.no_object_timeout_s:.0f} s")
+            await self.abort(reason=self._no_pair_reason())
 
     async def _step_approaching(self, now: float, arm: ArmState) -> None:
         if self._time_in_state(now) > self.cfg.approach_timeout_s:
@@ -533,8 +564,14 @@ class HandoverTask:
             return
         if self.gripper_busy or self._place_phase == "releasing":
             return
+        if arm.force_guard_n is not None:
+            await self._step_guard_tripped(arm)
+            return
         if self._place_phase == "lowering":
             await self._step_lowering(now, arm)
+            return
+        if self._place_phase == "unloading":
+            await self._step_unloading(now, arm)
             return
         push_n = self._table_push_n(arm)
         guarded = push_n is not None and self.cfg.place_contact_force_n > 0 and self._object_below_tcp_m is not None
@@ -542,7 +579,13 @@ class HandoverTask:
         if guarded and push_n is not None and T_above is not None:
             # The foot can meet the table before the pose above (the reconstruction put it too
             # high): over the set-down spot, the table pushing back ends the move there.
-            over_spot = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - T_above[:2, 3])) <= PLACE_OVER_SPOT_M
+            from_spot_m = float(np.linalg.norm(arm.T_base_tcp[:2, 3] - T_above[:2, 3]))
+            over_spot = from_spot_m <= PLACE_OVER_SPOT_M
+            if from_spot_m <= PLACE_GUARD_RADIUS_M and not self._arm_guard:
+                # Armed before the arm is over the spot: a carry that arrives fast with the foot
+                # already low (an object that slipped in the fingers) met the table at 0.4-0.9 m/s
+                # on a busy machine before the tick-rate check below saw it.
+                self._arm_guard = self.arm.set_force_guard(self.cfg.place_contact_force_n, self._place_tare_n)
             if over_spot and push_n >= self.cfg.place_contact_force_n:
                 self.arm.hold()
                 self._place_above_z_m = float(T_above[2, 3])
@@ -563,7 +606,59 @@ class HandoverTask:
         T = T_above.copy()
         T[2, 3] -= self.cfg.place_clearance_m + self.cfg.place_search_m
         self.arm.set_speed_factor(self.cfg.place_speed_factor)
+        # The control loop stops the arm within its cycle when the table pushes back; the check
+        # here at the tick rate (and later still on a busy machine) is the fallback for an arm
+        # without that guard.
+        self._arm_guard = self.arm.set_force_guard(self.cfg.place_contact_force_n, self._place_tare_n)
         self._command_move(T)
+
+    async def _step_guard_tripped(self, arm: ArmState) -> None:
+        """The control loop stopped the arm on the table's push: open once it stands still (or
+        after GUARD_SETTLE_S, should the speed reading never quite reach zero)."""
+        now = self.clock()
+        if self._guard_seen_s is None:
+            self._guard_seen_s = now
+        if arm.tcp_speed_mps > GUARD_STILL_MPS and now - self._guard_seen_s < GUARD_SETTLE_S:
+            return
+        if self._place_phase == "unloading":  # eased off: the control loop stopped the way up
+            push_n = self._table_push_n(arm)
+            self._release(arm, f"{self._guard_where}, eased off to {push_n or 0.0:.1f} N")
+            return
+        if self._place_phase == "above":
+            self._place_above_z_m = float(self._move_T[2, 3]) if self._move_T is not None else float("nan")
+        where = "on the table" if self._place_phase == "lowering" else "on the table before the pose above"
+        self._guard_where = f"{where} ({arm.force_guard_n:.1f} N, stopped by the control loop)"
+        push_n = self._table_push_n(arm)
+        self._disarm_guard()
+        if push_n is None or push_n <= UNLOAD_FRACTION * self.cfg.place_contact_force_n:
+            self._release(arm, self._guard_where)
+            return
+        # Still pressed onto the table (on a busy machine a control cycle ran late and the push
+        # reached tens to hundreds of newtons): ease off before opening, or the released contact
+        # kicks a tall object over (a bottle pressed with 74 N fell). The control loop stops the
+        # way up as the push falls (lifting the object off the table and dropping it is no better).
+        self._place_phase = "unloading"
+        T = arm.T_base_tcp.copy()
+        T[2, 3] += UNLOAD_MAX_M
+        self.arm.set_speed_factor(self.cfg.place_speed_factor * UNLOAD_SPEED_FRACTION)
+        self._arm_guard = self.arm.set_force_guard(UNLOAD_FRACTION * self.cfg.place_contact_force_n,
+                                                   self._place_tare_n, below=True)
+        self._guard_seen_s = None
+        self._command_move(T)
+
+    async def _step_unloading(self, now: float, arm: ArmState) -> None:
+        push_n = self._table_push_n(arm)
+        # The move's own tolerance (reach_pos_tol_m) is wider than the way up: judge the height.
+        top = self._move_T is None or float(arm.T_base_tcp[2, 3]) >= float(self._move_T[2, 3]) - 1e-3
+        if push_n is None or push_n <= UNLOAD_FRACTION * self.cfg.place_contact_force_n or top or \
+                self._time_in_state(now) > self.cfg.move_timeout_s:
+            self.arm.hold()
+            self._release(arm, f"{self._guard_where}, eased off to {push_n or 0.0:.1f} N")
+
+    def _disarm_guard(self) -> None:
+        if self._arm_guard:
+            self.arm.set_force_guard(None)
+            self._arm_guard = False
 
     def _table_push_n(self, arm: ArmState) -> float | None:
         """How far (N) the vertical TCP force has moved from the set-down's reference reading;
@@ -581,6 +676,7 @@ class HandoverTask:
             self._release(arm, "at the bottom of the set-down search, no contact felt")
 
     def _release(self, arm: ArmState, where: str) -> None:
+        self._disarm_guard()
         self._place_phase = "releasing"
         self.outcome.release_pose = arm.T_base_tcp.copy()
         z = float(arm.T_base_tcp[2, 3])
