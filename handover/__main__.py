@@ -1,5 +1,5 @@
 """``python -m handover``: the same as the ``handover`` console script."""
 
-from handover.cli import main
+from handover.interrupts import main
 
 raise SystemExit(main())

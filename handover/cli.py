@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from handover import interrupts
 from handover.config import ConfigError, HandoverConfig, default_config_path, load_config
 from handover.errors import ExitCode, InputError, exit_code_for
 from handover.logs import add_file_log, setup_logging
@@ -129,6 +129,7 @@ def cmd_run(args: argparse.Namespace) -> ExitCode:
     out_dir = _run_folder(args, cfg)
     handler = add_file_log(out_dir / "run.log")
     try:
+        interrupts.deliver()  # a signal since the start ends the run here, with its folder's records
         code, records = run_handover(cfg, out_dir, command=" ".join(sys.argv[1:]) or "run", dry_run=args.dry_run,
                                      viz=args.viz or bool(args.viz_save), viz_save=args.viz_save)
     except KeyboardInterrupt as exc:
@@ -211,6 +212,7 @@ def _simulated_run(cfg: HandoverConfig, out_dir: Path, command: str, title: str,
         handler.close()
         raise
     try:
+        interrupts.deliver()  # a signal since the start ends the run here, with its folder's records
         code = body(records)
     except KeyboardInterrupt as exc:
         records.event("stop_requested", reason=str(exc) or "signal SIGINT")
@@ -339,26 +341,18 @@ def cmd_fsm(args: argparse.Namespace) -> ExitCode:
     return ExitCode.OK
 
 
-class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM before (or after) the runtime's own handlers: the run is interrupted."""
-
-
-def _interrupt(signum: int, _frame: object) -> None:
-    raise Interrupted(f"signal {signal.Signals(signum).name}")
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    # From the first instant, SIGINT and SIGTERM interrupt (exit 1, records flushed) rather than
-    # kill: the runtime replaces these handlers while it runs and puts them back after.
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            signal.signal(sig, _interrupt)
-        except ValueError:  # not the main thread (an embedding program): keep its handlers
-            break
+    # SIGINT and SIGTERM interrupt (exit 1, records flushed) rather than kill; the entry point
+    # installed the handlers before the imports (installing again is harmless). The commands with a
+    # run folder take a signal held so far once the folder exists; the others at once. The runtime
+    # replaces these handlers while it runs and puts them back after.
+    interrupts.install()
     setup_logging()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if args.func not in (cmd_run, cmd_sim, cmd_bench):
+            interrupts.deliver()
         return int(args.func(args))
     except KeyboardInterrupt as exc:
         print(f"handover: interrupted ({exc or 'signal SIGINT'})", file=sys.stderr)

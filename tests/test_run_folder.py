@@ -77,6 +77,33 @@ def test_a_signal_at_any_moment_exits_1_with_a_valid_summary(tmp_path: Path, whe
         assert all(t["outcome"] == "aborted" for t in summary["trials"])
 
 
+def _catches_sigterm(pid: int) -> bool:
+    """Whether the process has a SIGTERM handler installed (its SigCgt mask, Linux)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1)))
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc/PID/status (Linux)")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_while_the_modules_load_still_leaves_a_valid_summary(tmp_path: Path, sig: int) -> None:
+    """The first instant a handler exists (before the heavy imports and the config): exit 1 and a
+    run folder with a valid summary naming the signal. Before, a signal then killed the process
+    (exit 143, no folder) or, for SIGINT, printed a traceback."""
+    out = tmp_path / "run"
+    proc = popen("run", "--out", str(out), *SCRIPTED)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and proc.poll() is None and not _catches_sigterm(proc.pid):
+        time.sleep(0.001)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 1, stderr[-2000:]
+    assert "Traceback" not in stderr and "interrupted" in stdout + stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trials"] == [] and signal.Signals(sig).name in summary["stopped_by"]
+
+
 def test_report_rebuilds_summary_and_report_after_a_sigkill(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = popen("run", "--out", str(out), "--trials", "3", *SCRIPTED, "--set", "scripted.delay_s=0.1")

@@ -1,0 +1,58 @@
+"""SIGINT and SIGTERM interrupt a run (exit 1, records kept) from the process's first instant.
+
+Stdlib only, so the entry point installs the handlers before the heavy imports. Until the command
+has a run folder to record the interruption in, a signal is held (``deliver`` raises it then): a
+signal that came while the modules loaded or the config was read still ends the run with a valid
+``summary.json``, instead of killing the process with no records (exit 143).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+_lock = threading.Lock()
+_held = True
+_pending: str | None = None
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM before (or after) the runtime's own handlers: the run is interrupted."""
+
+
+def _on_signal(signum: int, _frame: object) -> None:
+    global _pending
+    reason = f"signal {signal.Signals(signum).name}"
+    with _lock:
+        if _held:
+            _pending = _pending or reason
+            return
+    raise Interrupted(reason)
+
+
+def install() -> None:
+    """Catch SIGINT and SIGTERM, holding them until ``deliver``. Never raises (off the main thread,
+    an embedding program's handlers are kept)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, _on_signal)
+        except ValueError:  # not the main thread
+            return
+
+
+def deliver() -> None:
+    """From now on a signal raises ``Interrupted`` at once; one held so far is raised here."""
+    global _held, _pending
+    with _lock:
+        _held = False
+        reason, _pending = _pending, None
+    if reason is not None:
+        raise Interrupted(reason)
+
+
+def main() -> int:
+    """The ``handover`` console script and ``python -m handover``: handlers first, then the CLI."""
+    install()
+    from handover.cli import main as cli_main
+
+    return cli_main()
