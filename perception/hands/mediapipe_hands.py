@@ -5,7 +5,12 @@ whole frame at 192x192, where that hand is ~10 px and is missed. So the detector
 
 1. tracking: a square crop around the last detection (``crop_scale`` x the hand's size, at least
    ``min_crop_px``), kept still while the hand stays well inside it (so MediaPipe's own landmark
-   tracking stays valid) and re-centred otherwise; a lost hand keeps its crop for ``track_frames``;
+   tracking stays valid) and re-centred otherwise; a lost hand keeps its crop for ``track_frames``.
+   One video-mode graph does all of it: while it holds the hand a call runs only the landmark model
+   (the steady state, one call per view per frame); when it drops the hand it holds nothing, so the
+   same crop given to it again runs its palm detector there (the retry), and a hand found by the
+   search below is picked up by its palm detector on the next frame. Its graph is never restarted
+   (``reset`` closes it and rebuilds the models: about as costly as three tracked calls);
 2. search, when nothing is tracked: the view's region of interest (``cameras.views[].roi``) or the
    full frame, then ``tiles_per_frame`` tiles of a grid of overlapping ``tile_px`` squares, taken
    round robin over the frames (so a small hand anywhere is found within a few frames at a bounded
@@ -80,6 +85,7 @@ class MediaPipeHands(HandDetector):
                                        **common)
         self._searcher = mp_hands.Hands(static_image_mode=True, **common)
         self._crop: Region | None = None
+        self._tracking = False  # the video-mode graph holds a hand (its next call runs landmarks only)
         self._lost = 0
         self._tile = 0
         self._closed = False
@@ -90,32 +96,40 @@ class MediaPipeHands(HandDetector):
     def detect(self, image: NDArray[np.uint8]) -> HandDetection | None:
         h, w = image.shape[:2]
         if self._crop is not None:
-            det = self._run(self._tracker, image, self._crop)
+            held = self._tracking
+            det = self._track(image)
+            if det is None and held:
+                # A small hand is often dropped by the video-mode tracker for one frame. Having
+                # dropped it, the graph holds no hand, so the same crop again runs its palm detector
+                # there (one extra call on a miss only, and no graph restart).
+                det = self._track(image)
             if det is not None:
                 self._follow(det, w, h)
                 return det
-            # A small hand is often lost by the video-mode tracker for one frame: look again in the
-            # same crop in image mode before giving the frame up (one extra call on a miss only).
-            for region in self._retry_regions(w, h):
-                det = self._run(self._searcher, image, region)
-                if det is not None:
-                    self._tracker_reset()
-                    self._follow(det, w, h)
-                    return det
             self._lost += 1
-            if self._lost <= self.cfg.track_frames and self.last is not None:
-                self._tracker_reset()
-            else:
+            if self._lost > self.cfg.track_frames or self.last is None:
                 self._crop = None
                 self.last = None
         for region in self._search_regions(w, h):
             det = self._run(self._searcher, image, region)
             if det is not None:
-                self._tracker_reset()
-                self._crop = None
-                self._follow(det, w, h)
+                self._start_tracking(det, w, h)
                 return det
         return None
+
+    def _track(self, image: NDArray[np.uint8]) -> HandDetection | None:
+        assert self._crop is not None
+        det = self._run(self._tracker, image, self._crop)
+        self._tracking = det is not None
+        return det
+
+    def _start_tracking(self, det: HandDetection, w: int, h: int) -> None:
+        """A hand found by the image-mode search: the tracker takes it up in a crop around it."""
+        if self._tracking:  # it holds another hand, in another crop's coordinates (rare: see detect_in)
+            self._tracker.reset()
+            self._tracking = False
+        self._crop = None
+        self._follow(det, w, h)
 
     def detect_in(self, image: NDArray[np.uint8], regions: list[Region]) -> HandDetection | None:
         """Search only these regions (image mode); a hand found there is tracked from now on.
@@ -126,16 +140,9 @@ class MediaPipeHands(HandDetector):
         for region in regions:
             det = self._run(self._searcher, image, region)
             if det is not None:
-                self._tracker_reset()
-                self._crop = None
-                self._follow(det, w, h)
+                self._start_tracking(det, w, h)
                 return det
         return None
-
-    def _retry_regions(self, w: int, h: int) -> list[Region]:
-        if self._crop is None:
-            return []
-        return [self._crop]
 
     def _search_regions(self, w: int, h: int) -> list[Region]:
         regions: list[Region] = []
@@ -171,9 +178,6 @@ class MediaPipeHands(HandDetector):
             if inside and near and 0.7 * want <= side <= 1.4 * want:
                 return
         self._crop = square_region(cx, cy, want, w, h)
-
-    def _tracker_reset(self) -> None:
-        self._tracker.reset()
 
     # ------------------------------------------------------------------ one MediaPipe call
     def _run(self, hands: Any, image: NDArray[np.uint8], region: Region) -> HandDetection | None:
@@ -218,8 +222,9 @@ class MediaPipeHands(HandDetector):
         self._crop = None
         self.last = None
         self._lost = 0
-        if not self._closed:
+        if not self._closed and self._tracking:
             self._tracker.reset()
+        self._tracking = False
 
     def close(self) -> None:
         if not self._closed:

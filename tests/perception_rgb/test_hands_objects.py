@@ -108,6 +108,38 @@ def test_mediapipe_finds_a_small_hand_in_tiles():
         det.close()
 
 
+
+def test_mediapipe_tracks_with_one_call_a_frame_and_never_restarts_its_graph():
+    """The steady state is one MediaPipe call per frame; a hand dropped for a frame is taken up again
+    from its crop by the same video-mode graph. Restarting that graph (``Hands.reset``: it closes it
+    and rebuilds both models) cost more than the call itself, and used to follow every search hit
+    and every lost frame."""
+    from perception.hands.mediapipe_hands import MediaPipeHands
+
+    img = np.full((720, 1280, 3), (70, 80, 95), np.uint8)
+    lm = draw_hand(img, (300.0, 400.0), 30.0)
+    blank = np.full_like(img, (70, 80, 95))
+    det = MediaPipeHands(HandConfig())
+    restarts = []
+    real_reset = det._tracker.reset
+    det._tracker.reset = lambda: (restarts.append(1), real_reset())[1]  # type: ignore[method-assign]
+    try:
+        for _ in range(14):
+            if det.detect(img) is not None:
+                break
+        calls = det.calls
+        for _ in range(4):
+            assert det.detect(img) is not None
+        assert det.calls == calls + 4  # tracked: one call a frame
+        assert det.detect(blank) is None  # dropped for a frame: searched, the crop kept
+        calls = det.calls
+        found = det.detect(img)
+        assert found is not None and det.calls == calls + 1  # taken up again from the crop in one call
+        assert np.abs(found.landmarks_px - lm).mean() < 6.0
+        assert restarts == []
+    finally:
+        det.close()
+
 def _scene(stereo):
     """Two rendered views of a drawn hand holding a red box; landmarks from a posed 3-D hand."""
     T = np.eye(4)
