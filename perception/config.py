@@ -94,6 +94,9 @@ class HandConfig(Section):
     # (depths epipolar_depth_m from the seeing camera), in this many crops per frame, round robin.
     epipolar_crops_per_frame: int = Field(default=3, ge=0, le=32)
     epipolar_depth_m: list[float] = Field(default_factory=lambda: [0.3, 3.0], min_length=2, max_length=2)
+    # While a lost hand's crop is kept (track_frames), the wide search (full frame or roi, tiles,
+    # epipolar crops) runs every this many frames; the crop itself is tried every frame.
+    search_every_frames: int = Field(default=2, ge=1, le=30)
 
     @model_validator(mode="after")
     def _depths(self) -> "HandConfig":

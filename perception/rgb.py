@@ -232,17 +232,38 @@ class RGBObserver(Observer):
         for i, (f, c) in enumerate(zip(frame.frames, frame.calibrations)):
             d = details[i]
             det = self._hands.get(c.name)
-            if d.hand is not None or not hasattr(det, "detect_in"):
+            if d.hand is not None or not hasattr(det, "detect_in") or not getattr(det, "search_due", True):
                 continue
             t0 = time.perf_counter()
             regions = epipolar_regions(src_calib, src.hand, c, self.cfg.hand)  # type: ignore[arg-type]
             k = self._epi_turn.get(c.name, 0)
             pick = [regions[(k + j) % len(regions)] for j in range(min(n, len(regions)))] if regions else []
             self._epi_turn[c.name] = k + len(pick)
+            guess = self._predicted_region(c, src.hand)  # type: ignore[arg-type]
+            if guess is not None and pick:  # where the last triangulated hand projects: first, in one of the n
+                pick = [guess] + [r for r in pick if r != guess][: n - 1]
             hand = det.detect_in(f.image, pick)  # type: ignore[union-attr]
             t["hand"] += time.perf_counter() - t0
             if hand is not None:
                 details[i] = self._with_hand(c, hand, t)
+
+    def _predicted_region(self, calib: CameraCalibration, seen: HandDetection) -> tuple[int, int, int, int] | None:
+        """A crop round the last frame's triangulated hand projected into this view (sized as the
+        hand the other view sees), or None when there is none or it projects outside."""
+        if self.hand_points_base is None:
+            return None
+        from perception.hands.mediapipe_hands import square_region
+        from perception.triangulation import project_base_points
+
+        centre = np.nanmean(self.hand_points_base, axis=0)
+        if not np.all(np.isfinite(centre)):
+            return None
+        px, front = project_base_points(calib, centre[None])
+        u, v = px[0]
+        if not front[0] or not (0 <= u < calib.width and 0 <= v < calib.height):
+            return None
+        side = max(self.cfg.hand.min_crop_px, self.cfg.hand.crop_scale * seen.size_px)
+        return square_region(float(u), float(v), side, calib.width, calib.height)
 
     def _objects_all(self, frame: StereoFrame, details: Sequence[ViewDetails],
                      t: dict[str, float]) -> list[ObjectDetection | None]:

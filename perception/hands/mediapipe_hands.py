@@ -11,7 +11,8 @@ whole frame at 192x192, where that hand is ~10 px and is missed. So the detector
    same crop given to it again runs its palm detector there (the retry), and a hand found by the
    search below is picked up by its palm detector on the next frame. Its graph is never restarted
    (``reset`` closes it and rebuilds the models: about as costly as three tracked calls);
-2. search, when nothing is tracked: the view's region of interest (``cameras.views[].roi``) or the
+2. search, when the crop does not hold the hand (while a lost hand's crop is kept, only every
+   ``search_every_frames`` frames): the view's region of interest (``cameras.views[].roi``) or the
    full frame, then ``tiles_per_frame`` tiles of a grid of overlapping ``tile_px`` squares, taken
    round robin over the frames (so a small hand anywhere is found within a few frames at a bounded
    cost per frame).
@@ -110,12 +111,20 @@ class MediaPipeHands(HandDetector):
             if self._lost > self.cfg.track_frames or self.last is None:
                 self._crop = None
                 self.last = None
+        if not self.search_due:
+            return None
         for region in self._search_regions(w, h):
             det = self._run(self._searcher, image, region)
             if det is not None:
                 self._start_tracking(det, w, h)
                 return det
         return None
+
+    @property
+    def search_due(self) -> bool:
+        """Whether this frame's wide search runs: always when nothing is tracked; while a lost hand's
+        crop is kept, on its first lost frame and then every ``hand.search_every_frames``."""
+        return self._crop is None or (self._lost - 1) % self.cfg.search_every_frames == 0
 
     def _track(self, image: NDArray[np.uint8]) -> HandDetection | None:
         assert self._crop is not None

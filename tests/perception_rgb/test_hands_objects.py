@@ -140,6 +140,33 @@ def test_mediapipe_tracks_with_one_call_a_frame_and_never_restarts_its_graph():
     finally:
         det.close()
 
+
+def test_mediapipe_rate_limits_the_wide_search_while_a_lost_hands_crop_is_kept():
+    """Lost: the crop every frame, the full frame and a tile on the first lost frame and then every
+    ``search_every_frames``; once the crop is given up (``track_frames``), the search every frame."""
+    from perception.hands.mediapipe_hands import MediaPipeHands
+
+    img = np.full((720, 1280, 3), (70, 80, 95), np.uint8)
+    draw_hand(img, (300.0, 400.0), 30.0)
+    blank = np.full_like(img, (70, 80, 95))
+    cfg = HandConfig(search_every_frames=2, track_frames=3)
+    det = MediaPipeHands(cfg)
+    try:
+        for _ in range(14):
+            if det.detect(img) is not None:
+                break
+        assert det.detect(img) is not None
+        per_frame = []
+        for _ in range(5):
+            calls = det.calls
+            assert det.detect(blank) is None
+            per_frame.append(det.calls - calls)
+        # dropped: tracker + its retry + full frame + tile; then the crop only; crop + search; the
+        # 4th lost frame gives the crop up (track_frames 3) and searches; then the search alone
+        assert per_frame == [4, 1, 3, 3, 2]
+    finally:
+        det.close()
+
 def _scene(stereo):
     """Two rendered views of a drawn hand holding a red box; landmarks from a posed 3-D hand."""
     T = np.eye(4)
