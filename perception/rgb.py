@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,6 +107,9 @@ class RGBObserver(Observer):
         self.robot_in_view = robot_in_view
         self._T_base_tcp: Mat4 | None = None
         self._epi_turn: dict[str, int] = {}
+        # One thread per view for its hand (hand.parallel_views): a view's MediaPipe graphs are built
+        # and run on that thread, and the views run at once.
+        self._view_threads: dict[str, ThreadPoolExecutor] = {}
         self.timings_s: dict[str, float] = {}  # the last frame's time per stage (benchmark, logs)
         self.details: list[ViewDetails] = []  # the last frame's per-view details
         self.hand_points_base: np.ndarray | None = None  # the last fused 3-D landmarks (21, 3)
@@ -161,7 +165,7 @@ class RGBObserver(Observer):
     def observe(self, frame: StereoFrame) -> Observation:
         t = dict.fromkeys(STAGES, 0.0)
         calibs = frame.calibrations
-        details = [self._hand_view(f, c, t) for f, c in zip(frame.frames, calibs)]
+        details = self._hand_views(frame, t)
         self._epipolar_search(frame, details, t)
         t0 = time.perf_counter()
         fused, source, disagreement = self._fuse_wrist(calibs, details)
@@ -192,6 +196,23 @@ class RGBObserver(Observer):
                            object_centroid_base=tri.point_base,
                            reprojection_px=tri.reprojection_px if tri.point_base is not None else (),
                            valid=valid, T_base_wrist=fused, wrist_source=source)
+
+    def _hand_views(self, frame: StereoFrame, t: dict[str, float]) -> list[ViewDetails]:
+        """Every view's hand, the views at once on their own threads where ``hand.parallel_views``
+        (each stage's time is then the slowest view's). Blocks until all are done; re-raises."""
+        pairs = list(zip(frame.frames, frame.calibrations))
+        if not self.cfg.hand.parallel_views or len(pairs) < 2:
+            return [self._hand_view(f, c, t) for f, c in pairs]
+        per_view = [dict.fromkeys(STAGES, 0.0) for _ in pairs]
+        futures = []
+        for (f, c), tv in zip(pairs, per_view):
+            if c.name not in self._view_threads:
+                self._view_threads[c.name] = ThreadPoolExecutor(1, thread_name_prefix=f"hand-{c.name}")
+            futures.append(self._view_threads[c.name].submit(self._hand_view, f, c, tv))
+        details = [fut.result() for fut in futures]
+        for stage in STAGES:
+            t[stage] += max(tv[stage] for tv in per_view)
+        return details
 
     def _hand_view(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float]) -> ViewDetails:
         image = frame.image
@@ -357,6 +378,9 @@ class RGBObserver(Observer):
             o.reset()
 
     def close(self) -> None:
+        for pool in self._view_threads.values():
+            pool.shutdown(wait=True)
+        self._view_threads.clear()
         for ps in self._persons.values():
             ps.close()  # type: ignore[attr-defined]
         self._persons.clear()

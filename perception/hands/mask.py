@@ -23,15 +23,27 @@ def palm_length_px(landmarks_px: NDArray[np.floating]) -> float:
 
 
 def hand_silhouette(landmarks_px: NDArray[np.floating], width: int, height: int, cfg: HandConfig) -> Mask:
-    """Boolean (height, width) mask of the hand drawn from its landmarks."""
+    """Boolean (height, width) mask of the hand drawn from its landmarks.
+
+    Drawn and dilated in the hand's own window of the image only (a full-frame dilation cost more
+    than the drawing); the result is the same as drawing on the whole image."""
     lm = np.asarray(landmarks_px, dtype=np.float64).reshape(21, 2)
-    mask = np.zeros((height, width), dtype=np.uint8)
+    out = np.zeros((height, width), dtype=bool)
     scale = palm_length_px(lm)
-    fx = np.round(lm * (1 << SHIFT)).astype(np.int32)
-    palm = cv2.convexHull(fx[list(PALM)])
-    cv2.fillConvexPoly(mask, palm, 1, lineType=cv2.LINE_8, shift=SHIFT)
     finger_w = max(1, int(round(cfg.finger_width_ratio * scale)))
     thumb_w = max(1, int(round(cfg.thumb_width_ratio * scale)))
+    margin = int(round(cfg.palm_margin_ratio * scale))
+    pad = max(finger_w, thumb_w) + margin + 2
+    lo = np.floor(lm.min(axis=0)) - pad
+    hi = np.ceil(lm.max(axis=0)) + pad + 1
+    x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
+    x1, y1 = int(min(hi[0], width)), int(min(hi[1], height))
+    if x1 <= x0 or y1 <= y0:
+        return out
+    mask = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+    fx = np.round((lm - [x0, y0]) * (1 << SHIFT)).astype(np.int32)
+    palm = cv2.convexHull(fx[list(PALM)])
+    cv2.fillConvexPoly(mask, palm, 1, lineType=cv2.LINE_8, shift=SHIFT)
     for k, chain in enumerate(FINGER_CHAINS):
         w = thumb_w if k == 0 else finger_w
         pts = list(chain)
@@ -39,8 +51,8 @@ def hand_silhouette(landmarks_px: NDArray[np.floating], width: int, height: int,
             cv2.line(mask, tuple(fx[a]), tuple(fx[b]), 1, thickness=w, lineType=cv2.LINE_8, shift=SHIFT)
         for j in pts:
             cv2.circle(mask, tuple(fx[j]), (w // 2) << SHIFT, 1, thickness=-1, lineType=cv2.LINE_8, shift=SHIFT)
-    margin = int(round(cfg.palm_margin_ratio * scale))
     if margin > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
         mask = cv2.dilate(mask, k)
-    return mask.astype(bool)
+    out[y0:y1, x0:x1] = mask > 0
+    return out
