@@ -97,6 +97,9 @@ class HandConfig(Section):
     # While a lost hand's crop is kept (track_frames), the wide search (full frame or roi, tiles,
     # epipolar crops) runs every this many frames; the crop itself is tried every frame.
     search_every_frames: int = Field(default=2, ge=1, le=30)
+    # Each view's hand (MediaPipe, silhouette, PnP) on its own thread, the views at once (MediaPipe
+    # releases the GIL while its graph runs): less wall time per frame where a core is free.
+    parallel_views: bool = True
 
     @model_validator(mode="after")
     def _depths(self) -> "HandConfig":
