@@ -5,12 +5,15 @@
 Sections (``--stages``, comma-separated):
   geometry  visual hull carve, mask outlier removal, quality, grasp sampling (200), hand filter,
             on one stereo pair of 640x480 masks (a hand holding a cup), 0.52 m cube, 1 cm voxels.
-  rgb       the RGB observer on the composite handover footage at 1280x720 (benchmarks/footage.py:
+  rgb       (total: wall and the process's CPU time per stereo frame, all threads; CPU is the figure
+            to compare on a shared machine, with the load average printed) the RGB observer on the
+            composite handover footage at 1280x720 (benchmarks/footage.py:
             the real hand-held glass of ../shared/real/choc_handheld in the real lode_bottle stereo
             pair, hand ~70-90 px): MediaPipe hand (tracked in its crop) + silhouette, wrist pose
             (PnP per view + two-view triangulation), the cue-based object candidates (person =
             selfie segmentation, background plate, robot, skin, ring), the stereo choice, the
-            triangulation check; the default config, then each cue off (its cost: the difference).
+            triangulation check; the default config, then each cue off (its cost: the difference of
+            the CPU p50s, printed). ``--parallel-views 0`` runs the views' hands one after the other.
 
 Each section is a function returning {stage: [seconds per run]}; add new sections to ``SECTIONS``.
 Not a timed test: the figures depend on the machine. Exit codes: 0 done, 2 bad arguments.
@@ -95,6 +98,7 @@ def _geometry_scene(scene: object, repeats: int, warmup: int) -> SectionResult:
     return SectionResult(timings, counts)
 
 
+PARALLEL_VIEWS: bool | None = None  # --parallel-views
 CUES_OFF = ("cue_person", "cue_background", "cue_robot", "cue_stereo", "cue_tracking", "cue_skin", "cue_ring")
 
 
@@ -113,12 +117,20 @@ def bench_rgb(repeats: int, warmup: int) -> dict[str, SectionResult]:
     """The RGB observer with the default cues, then with each cue off (its cost is the difference)."""
     import tempfile
 
+    import numpy as np
+
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "rec"
         frames = _footage_frames(40, rec)
-        out = {"rgb 1280x720 stereo, composite footage, all cues on": _rgb_run(frames, rec, {}, repeats, warmup)}
+        default = _rgb_run(frames, rec, {}, repeats, warmup)
+        out = {"rgb 1280x720 stereo, composite footage, all cues on": default}
+        cpu_p50 = float(np.percentile(default.timings["total CPU"], 50))
         for key in CUES_OFF:
-            out[f"rgb, {key} off"] = _rgb_run(frames, rec, {key: False}, repeats, warmup)
+            off = _rgb_run(frames, rec, {key: False}, repeats, warmup)
+            # The cue's cost: the default's CPU p50 less this run's (CPU time: less sensitive to the load).
+            off.counts["cue cost, CPU p50 ms"] = round(1e3 * (cpu_p50 - float(np.percentile(off.timings["total CPU"], 50))),
+                                                       1)
+            out[f"rgb, {key} off"] = off
     return out
 
 
@@ -130,6 +142,8 @@ def _rgb_run(frames: list, rec: Path, change: dict[str, bool], repeats: int, war
 
     cfg = PerceptionConfig()
     cfg = cfg.model_copy(update={"object": cfg.object.model_copy(update=change)})
+    if PARALLEL_VIEWS is not None:
+        cfg = cfg.model_copy(update={"hand": cfg.hand.model_copy(update={"parallel_views": PARALLEL_VIEWS})})
     # The robot cue runs on live cameras only; here it is on, with the gripper parked away from the hand.
     observer = RGBObserver(cfg, recording=rec, robot_in_view=True)  # rec/background/<camera>.png: the plates
     T_base_tcp = np.eye(4)
@@ -137,6 +151,7 @@ def _rgb_run(frames: list, rec: Path, change: dict[str, bool], repeats: int, war
     observer.set_robot_pose(T_base_tcp)
     timings: Timings = {}
     found = valid = 0
+    load_before = os.getloadavg()[0]
     for k in range(max(warmup, 5)):
         observer.observe(frames[k % len(frames)])
     calls0 = sum(h.calls for h in observer._hands.values())  # type: ignore[attr-defined]
@@ -155,8 +170,10 @@ def _rgb_run(frames: list, rec: Path, change: dict[str, bool], repeats: int, war
         valid += int(obs.valid)
     calls = sum(h.calls for h in observer._hands.values()) - calls0  # type: ignore[attr-defined]
     observer.close()
-    return SectionResult(timings, {"hands found (views x runs)": found, "valid": valid,
-                                   "mediapipe hand calls / frame": round(calls / repeats, 2)})  # type: ignore[dict-item]
+    return SectionResult(timings, {"hands found (views x runs)": found, "valid": valid,  # type: ignore[dict-item]
+                                   "mediapipe hand calls / frame": round(calls / repeats, 2),
+                                   "parallel views": cfg.hand.parallel_views,
+                                   "load average (1 min) before / after": f"{load_before:.1f} / {os.getloadavg()[0]:.1f}"})
 
 
 SECTIONS: dict[str, Callable[[int, int], dict[str, SectionResult]]] = {"geometry": bench_geometry, "rgb": bench_rgb}
@@ -188,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=100)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2, help="BLAS / OpenCV threads (the target machine: 2 cores)")
+    parser.add_argument("--parallel-views", type=int, choices=(0, 1), default=None,
+                        help="rgb: perception.hand.parallel_views (default: the config's)")
     args = parser.parse_args(argv)
     stages = [s.strip() for s in args.stages.split(",") if s.strip()]
     unknown = [s for s in stages if s not in SECTIONS]
@@ -202,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
 
     cv2.setNumThreads(args.threads)
+    global PARALLEL_VIEWS
+    PARALLEL_VIEWS = None if args.parallel_views is None else bool(args.parallel_views)
     logging.basicConfig(level=logging.WARNING)
     for section in stages:
         for label, result in SECTIONS[section](args.repeats, args.warmup).items():
