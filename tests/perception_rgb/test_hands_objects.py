@@ -188,6 +188,41 @@ def _scene(stereo):
     return StereoFrame(0, 0.0, tuple(frames), tuple(stereo)), truths, obj_centre
 
 
+
+def test_observer_runs_the_views_hands_at_once_with_the_same_result(stereo):
+    """hand.parallel_views: each view's hand on its own thread (the same thread every frame, where its
+    detector was built), the observation the same as one view after the other."""
+    import threading
+
+    frame, truths, _ = _scene(stereo)
+    out = {}
+    for parallel in (False, True):
+        cfg = PerceptionConfig()
+        cfg = cfg.model_copy(update={"hand": cfg.hand.model_copy(update={"parallel_views": parallel})})
+        threads: dict[str, set[str]] = {}
+
+        class Recording(TruthHands):
+            def detect(self, image):  # noqa: ANN001, ANN202
+                threads.setdefault(self.name, set()).add(threading.current_thread().name)
+                return super().detect(image)
+
+        def factory(name: str) -> TruthHands:
+            det = Recording(truths[name], MODEL, 1280, 720)
+            det.name = name  # type: ignore[attr-defined]
+            return det
+
+        obs_ = RGBObserver(cfg, hand_factory=factory)
+        try:
+            out[parallel] = [obs_.observe(frame) for _ in range(3)]
+        finally:
+            obs_.close()
+        if parallel:
+            assert all(len(v) == 1 for v in threads.values())  # one thread per view, every frame
+            assert len(set().union(*threads.values())) == 2 and threading.main_thread().name not in threads["left"]
+    for a, b in zip(out[False], out[True]):
+        assert a.valid == b.valid and np.allclose(a.object_centroid_base, b.object_centroid_base)
+        assert all(np.array_equal(va.object_mask, vb.object_mask) for va, vb in zip(a.views, b.views))
+
 def test_observer_finds_the_pair_and_passes_the_check(stereo):
     frame, truths, centre = _scene(stereo)
     obs_ = RGBObserver(PerceptionConfig(), hand_factory=lambda name: TruthHands(truths[name], MODEL, 1280, 720))
