@@ -95,11 +95,13 @@ class HandConfig(Section):
     epipolar_crops_per_frame: int = Field(default=3, ge=0, le=32)
     epipolar_depth_m: list[float] = Field(default_factory=lambda: [0.3, 3.0], min_length=2, max_length=2)
     # While a lost hand's crop is kept (track_frames), the wide search (full frame or roi, tiles,
-    # epipolar crops) runs every this many frames; the crop itself is tried every frame.
-    search_every_frames: int = Field(default=2, ge=1, le=30)
+    # epipolar crops) runs every this many frames; the crop itself is tried every frame. 2 halves a
+    # lost frame's cost but finds a hand that jumped later (README: RGB perception latency).
+    search_every_frames: int = Field(default=1, ge=1, le=30)
     # Each view's hand (MediaPipe, silhouette, PnP) on its own thread, the views at once (MediaPipe
-    # releases the GIL while its graph runs): less wall time per frame where a core is free.
-    parallel_views: bool = True
+    # releases the GIL while its graph runs). Off: on the shared 2-core machine it gave no clear
+    # gain (README: RGB perception latency); measure it on the cell's own PC.
+    parallel_views: bool = False
 
     @model_validator(mode="after")
     def _depths(self) -> "HandConfig":
