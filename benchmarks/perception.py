@@ -157,9 +157,13 @@ def _rgb_run(frames: list, rec: Path, change: dict[str, bool], repeats: int, war
     calls0 = sum(h.calls for h in observer._hands.values())  # type: ignore[attr-defined]
     for k in range(repeats):
         frame = frames[(k + warmup) % len(frames)]
+        n0 = sum(h.calls for h in observer._hands.values())  # type: ignore[attr-defined]
         t0, c0 = time.perf_counter(), time.process_time()
         obs = observer.observe(frame)
         total, cpu = time.perf_counter() - t0, time.process_time() - c0
+        if sum(h.calls for h in observer._hands.values()) - n0 == len(frame.frames):  # type: ignore[attr-defined]
+            # the steady state: one MediaPipe call per view (both tracked, none dropped)
+            timings.setdefault("CPU, 1 call/view", []).append(cpu)
         for stage in STAGES:
             timings.setdefault(stage, []).append(observer.timings_s[stage])
         timings.setdefault("total", []).append(total)
@@ -172,6 +176,7 @@ def _rgb_run(frames: list, rec: Path, change: dict[str, bool], repeats: int, war
     observer.close()
     return SectionResult(timings, {"hands found (views x runs)": found, "valid": valid,  # type: ignore[dict-item]
                                    "mediapipe hand calls / frame": round(calls / repeats, 2),
+                                   "frames with 1 call/view": len(timings.get("CPU, 1 call/view", [])),
                                    "parallel views": cfg.hand.parallel_views,
                                    "load average (1 min) before / after": f"{load_before:.1f} / {os.getloadavg()[0]:.1f}"})
 
