@@ -108,6 +108,65 @@ def test_mediapipe_finds_a_small_hand_in_tiles():
         det.close()
 
 
+
+def test_mediapipe_tracks_with_one_call_a_frame_and_never_restarts_its_graph():
+    """The steady state is one MediaPipe call per frame; a hand dropped for a frame is taken up again
+    from its crop by the same video-mode graph. Restarting that graph (``Hands.reset``: it closes it
+    and rebuilds both models) cost more than the call itself, and used to follow every search hit
+    and every lost frame."""
+    from perception.hands.mediapipe_hands import MediaPipeHands
+
+    img = np.full((720, 1280, 3), (70, 80, 95), np.uint8)
+    lm = draw_hand(img, (300.0, 400.0), 30.0)
+    blank = np.full_like(img, (70, 80, 95))
+    det = MediaPipeHands(HandConfig())
+    restarts = []
+    real_reset = det._tracker.reset
+    det._tracker.reset = lambda: (restarts.append(1), real_reset())[1]  # type: ignore[method-assign]
+    try:
+        for _ in range(14):
+            if det.detect(img) is not None:
+                break
+        calls = det.calls
+        for _ in range(4):
+            assert det.detect(img) is not None
+        assert det.calls == calls + 4  # tracked: one call a frame
+        assert det.detect(blank) is None  # dropped for a frame: searched, the crop kept
+        calls = det.calls
+        found = det.detect(img)
+        assert found is not None and det.calls == calls + 1  # taken up again from the crop in one call
+        assert np.abs(found.landmarks_px - lm).mean() < 6.0
+        assert restarts == []
+    finally:
+        det.close()
+
+
+def test_mediapipe_rate_limits_the_wide_search_while_a_lost_hands_crop_is_kept():
+    """Lost: the crop every frame, the full frame and a tile on the first lost frame and then every
+    ``search_every_frames``; once the crop is given up (``track_frames``), the search every frame."""
+    from perception.hands.mediapipe_hands import MediaPipeHands
+
+    img = np.full((720, 1280, 3), (70, 80, 95), np.uint8)
+    draw_hand(img, (300.0, 400.0), 30.0)
+    blank = np.full_like(img, (70, 80, 95))
+    cfg = HandConfig(search_every_frames=2, track_frames=3)
+    det = MediaPipeHands(cfg)
+    try:
+        for _ in range(14):
+            if det.detect(img) is not None:
+                break
+        assert det.detect(img) is not None
+        per_frame = []
+        for _ in range(5):
+            calls = det.calls
+            assert det.detect(blank) is None
+            per_frame.append(det.calls - calls)
+        # dropped: tracker + its retry + full frame + tile; then the crop only; crop + search; the
+        # 4th lost frame gives the crop up (track_frames 3) and searches; then the search alone
+        assert per_frame == [4, 1, 3, 3, 2]
+    finally:
+        det.close()
+
 def _scene(stereo):
     """Two rendered views of a drawn hand holding a red box; landmarks from a posed 3-D hand."""
     T = np.eye(4)
@@ -128,6 +187,41 @@ def _scene(stereo):
         truths[c.name] = px
     return StereoFrame(0, 0.0, tuple(frames), tuple(stereo)), truths, obj_centre
 
+
+
+def test_observer_runs_the_views_hands_at_once_with_the_same_result(stereo):
+    """hand.parallel_views: each view's hand on its own thread (the same thread every frame, where its
+    detector was built), the observation the same as one view after the other."""
+    import threading
+
+    frame, truths, _ = _scene(stereo)
+    out = {}
+    for parallel in (False, True):
+        cfg = PerceptionConfig()
+        cfg = cfg.model_copy(update={"hand": cfg.hand.model_copy(update={"parallel_views": parallel})})
+        threads: dict[str, set[str]] = {}
+
+        class Recording(TruthHands):
+            def detect(self, image):  # noqa: ANN001, ANN202
+                threads.setdefault(self.name, set()).add(threading.current_thread().name)
+                return super().detect(image)
+
+        def factory(name: str) -> TruthHands:
+            det = Recording(truths[name], MODEL, 1280, 720)
+            det.name = name  # type: ignore[attr-defined]
+            return det
+
+        obs_ = RGBObserver(cfg, hand_factory=factory)
+        try:
+            out[parallel] = [obs_.observe(frame) for _ in range(3)]
+        finally:
+            obs_.close()
+        if parallel:
+            assert all(len(v) == 1 for v in threads.values())  # one thread per view, every frame
+            assert len(set().union(*threads.values())) == 2 and threading.main_thread().name not in threads["left"]
+    for a, b in zip(out[False], out[True]):
+        assert a.valid == b.valid and np.allclose(a.object_centroid_base, b.object_centroid_base)
+        assert all(np.array_equal(va.object_mask, vb.object_mask) for va, vb in zip(a.views, b.views))
 
 def test_observer_finds_the_pair_and_passes_the_check(stereo):
     frame, truths, centre = _scene(stereo)
