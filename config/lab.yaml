@@ -283,6 +283,9 @@ calibration:                     # calibrate-handeye
   min_axis_spread_deg: 1.0       # rotations must spread at least this about two axes (deg)
   warn_axis_spread_deg: 5.0      # warn below this spread (deg)
   warn_span_deg: 20.0            # warn when the rotations span less than this (deg)
+  holdout_folds: 6               # the refinement is kept only if it predicts held-out images better, over this many folds (count)
+  warn_position_sd_mm: 0.5       # warn (with advice) when the camera position's sd along an axis exceeds this (mm)
+  warn_rotation_sd_deg: 0.05     # ... or its rotation's sd about an axis exceeds this (deg)
   check_position_mm: 3.0         # check: pass within this (mm) ...
   check_rotation_deg: 0.5        # ... this (deg) ...
   check_reprojection_px: 3.0     # ... and this (px)
