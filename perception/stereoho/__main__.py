@@ -2,4 +2,5 @@
 
 from perception.stereoho.cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":  # guarded: the sim:cell cache's spawned workers import this module again
+    raise SystemExit(main())

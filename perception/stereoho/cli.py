@@ -30,7 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--data", required=True, help="sim:N | obman:PATH | dexycb:PATH")
+        p.add_argument("--data", required=True, help="sim:N | sim:cell:N | obman:PATH | dexycb:PATH")
         p.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, metrics)")
         p.add_argument("--steps", type=int, default=1000, help="total optimiser steps (eval: samples, 0 = all)")
         p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
@@ -42,7 +42,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--split", default="train", help="dataset split (obman: train/val/test)")
         p.add_argument("--image-size", default="320x240", help="sim: rendered image size WxH")
         p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--cache", default="", help="obman/dexycb: folder for the voxelised ground truth")
+        p.add_argument("--cache", default="", help="obman/dexycb: folder for the voxelised ground truth; sim:cell: "
+                       "folder for the rendered split (built on first use)")
+        p.add_argument("--workers", type=int, default=1, help="sim:cell: processes that render a new cache")
         p.add_argument("--shapenet", default="", help="obman: ShapeNetCore.v2 folder (default ROOT/ShapeNetCore.v2)")
         p.add_argument("--mano-faces", default="", help="obman: folder with mano_faces_{right,left}.pkl (default ROOT)")
         p.add_argument("--serials", default="", help="dexycb: the cameras to use, comma-separated (default: first two)")
@@ -98,6 +100,8 @@ def _image_size(text: str) -> tuple[int, int]:
 
 def _dataset_kwargs(args: argparse.Namespace) -> dict:
     kind = args.data.partition(":")[0]
+    if args.data.startswith("sim:cell:"):
+        return {"cache_dir": args.cache or None, "workers": max(1, args.workers)}
     kw: dict = {"cache_dir": args.cache or None, "limit": args.limit}
     if kind == "obman":
         kw.update(shapenet_root=args.shapenet or None, mano_faces=args.mano_faces or None)

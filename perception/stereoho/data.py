@@ -1,6 +1,7 @@
 """Datasets for training and evaluation, chosen by a SPEC string.
 
     sim:N          N generated scenes (``perception.stereoho.synthetic``), 2 views each
+    sim:cell:N     N scenes rendered by the MuJoCo cell (``perception.stereoho.cell_data``), 2 views each
     obman:PATH     the ObMan layout (``perception.stereoho.datasets.ObManDataset``), 1 view each
     dexycb:PATH    the DexYCB layout (``perception.stereoho.datasets.DexYCBDataset``), 2 views each
 
@@ -87,7 +88,16 @@ def parse_spec(spec: str, cfg: ModelConfig, *, with_views: bool = True, split: s
     """The dataset a SPEC names. Raises ``InputError`` for a bad spec or an unusable path."""
     kind, sep, arg = spec.partition(":")
     if not sep or not arg:
-        raise InputError(f"--data {spec!r}: expected sim:N, obman:PATH or dexycb:PATH")
+        raise InputError(f"--data {spec!r}: expected sim:N, sim:cell:N, obman:PATH or dexycb:PATH")
+    if kind == "sim" and arg.startswith("cell:"):
+        from perception.stereoho.cell_data import CellDataset
+
+        try:
+            n = int(arg.partition(":")[2])
+        except ValueError:
+            raise InputError(f"--data {spec!r}: expected sim:cell:N with N a whole number of samples") from None
+        return CellDataset(n, cfg, split=split, with_views=with_views, cache_dir=kwargs.get("cache_dir"),
+                           workers=int(kwargs.get("workers", 1)))
     if kind == "sim":
         try:
             n = int(arg)
