@@ -148,7 +148,7 @@ def _colour(rng: np.random.Generator, base: tuple[float, ...], p_random: float) 
 
 def draw_plan(rng: np.random.Generator, *, width: int = 640, height: int = 480, train: bool = True,
               object_name: str | None = "", empty_fraction: float = 0.08, views: tuple[str, ...] = ("left", "right"),
-              sim_cfg: SimConfig | None = None) -> ScenePlan:
+              sim_cfg: SimConfig | None = None, location: int | None = None) -> ScenePlan:
     """One random scene. ``train``: jittered cameras, scaled objects, more colour and grip variety;
     otherwise the cell's calibrated cameras and the objects at their true sizes (the benchmark).
     ``object_name``: "" draws one (or, with ``empty_fraction``, none), None forces an empty hand."""
@@ -172,7 +172,7 @@ def draw_plan(rng: np.random.Generator, *, width: int = 640, height: int = 480, 
         centre_w = T_wrist_obj[:3, 3] + np.array([0.0, 0.0, OBJECTS[object_name].height_m * sz / 2])
     fingers = _fingers(rng, half_w, train=train)
     sc = sim_cfg or SimConfig()
-    loc = int(rng.integers(len(sc.locations_m)))
+    loc = int(rng.integers(len(sc.locations_m))) if location is None else int(location)
     at = np.asarray(sc.locations_m[loc], dtype=np.float64) + rng.uniform(-1.0, 1.0, 3) * (0.05 if train else sc.jitter_m)
     spread = np.array([0.6, 0.35, 0.35]) if train else np.array([0.45, 0.25, 0.25])
     R = hand_rotation(at) @ Rotation.from_euler("zyx", rng.uniform(-1.0, 1.0, 3) * spread).as_matrix()
@@ -361,11 +361,12 @@ class CellRenderer:
 
 
 def make_scene(renderer: CellRenderer, rng: np.random.Generator, *, train: bool = True, object_name: str | None = "",
-               empty_fraction: float = 0.08, tries: int = 30, depth: bool = True) -> CellScene:
+               empty_fraction: float = 0.08, tries: int = 30, depth: bool = True, location: int | None = None
+               ) -> CellScene:
     """A random scene in which every view sees the hand (and the object, if any); raises RuntimeError after ``tries``."""
     for _ in range(tries):
         plan = draw_plan(rng, width=renderer.width, height=renderer.height, train=train, object_name=object_name,
-                         empty_fraction=empty_fraction)
+                         empty_fraction=empty_fraction, location=location)
         scene = renderer.render(plan, depth=depth)
         if all(hm.sum() >= MIN_MASK_PX and (plan.object_name is None or om.sum() >= MIN_MASK_PX)
                for hm, om in zip(scene.hand_masks, scene.object_masks)):

@@ -6,16 +6,22 @@ Loads a ``kind: model`` checkpoint (``perception.reconstruction.weights``) once,
 cells projected through the wrist pose, the views' code distributions fused, the T-SDF decoded and
 thresholded on the query grid, then the shared ``postprocess.finish`` (mask outlier removal,
 convex-hull IoU quality, minimum size) like every other backend.
+
+With no ``weights`` key the shipped weights (``perception/stereoho/weights/stereoho.pt``, trained
+on the MuJoCo cell, model card in that folder) are used with their own sizes
+(``weights/cell.yaml``); a configured architecture key that contradicts them is an error.
 """
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
+import yaml
 
 from handover.types import Observation, StereoFrame
-from perception.config import ReconstructionConfig
+from perception.config import ReconstructionConfig, StereoHOConfig
 from perception.reconstruction.base import (
     ReconstructionInputError,
     ReconstructionResult,
@@ -24,9 +30,38 @@ from perception.reconstruction.base import (
 )
 from perception.reconstruction.postprocess import finish
 from perception.stereoho.inference import Predictor, load_model, prepare_view
-from perception.stereoho.model import ModelConfig
+from perception.stereoho.checkpoint import CheckpointError
+from perception.stereoho.model import ARCHITECTURE_KEYS, ModelConfig
 
 logger = logging.getLogger(__name__)
+
+SHIPPED_DIR = Path(__file__).resolve().with_name("weights")
+SHIPPED_WEIGHTS = SHIPPED_DIR / "stereoho.pt"
+SHIPPED_SIZES = SHIPPED_DIR / "cell.yaml"
+
+
+def with_shipped_weights(cfg: ReconstructionConfig) -> ReconstructionConfig:
+    """``cfg`` itself when it names weights; else the shipped weights with the shipped sizes (and
+    inference settings), overridden by the stereoho keys the config sets explicitly. Raises
+    ``CheckpointError`` when the shipped files are missing or a set architecture key contradicts them."""
+    if cfg.weights:
+        return cfg
+    if not SHIPPED_WEIGHTS.is_file() or not SHIPPED_SIZES.is_file():
+        raise CheckpointError(f"perception.reconstruction.weights is empty and the shipped weights {SHIPPED_WEIGHTS} "
+                              "are missing; set perception.reconstruction.weights to a StereoHO checkpoint")
+    shipped = yaml.safe_load(SHIPPED_SIZES.read_text(encoding="utf-8"))["perception"]["reconstruction"]
+    sizes = dict(shipped["stereoho"])
+    explicit = {k: getattr(cfg.stereoho, k) for k in cfg.stereoho.model_fields_set}
+    clash = [f"{k}: {v} (shipped {sizes[k]})" for k, v in explicit.items() if k in ARCHITECTURE_KEYS and k in sizes
+             and v != sizes[k]]
+    if "cube_m" in cfg.model_fields_set and float(cfg.cube_m) != float(shipped["cube_m"]):
+        clash.append(f"cube_m: {cfg.cube_m} (shipped {shipped['cube_m']})")
+    if clash:
+        raise CheckpointError("perception.reconstruction.stereoho sets an architecture the shipped weights do not have ("
+                              + "; ".join(clash) + "); remove those keys or set perception.reconstruction.weights")
+    sizes.update(explicit)
+    return cfg.model_copy(update={"weights": str(SHIPPED_WEIGHTS), "cube_m": float(shipped["cube_m"]),
+                                  "stereoho": StereoHOConfig(**sizes)})
 
 
 class StereoHOReconstructor(Reconstructor):
@@ -35,6 +70,7 @@ class StereoHOReconstructor(Reconstructor):
     name = "stereoho"
 
     def __init__(self, cfg: ReconstructionConfig) -> None:
+        cfg = with_shipped_weights(cfg)
         self.cfg = cfg
         expected = ModelConfig.from_section(cfg.stereoho, cfg.cube_m)
         model = load_model(cfg.weights, expected=expected)

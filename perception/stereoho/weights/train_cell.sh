@@ -17,8 +17,8 @@ mkdir -p "$OUT"
 common=(--data "$DATA" --cache "$CACHE" --workers 2 --config "$CFG" --out "$OUT" --ckpt-every 50 --log-every 10)
 resume() { [ -f "$OUT/$1" ] && echo --resume || true; }
 run() { nice -n 5 "$PY" -m perception.stereoho "$@" 2>&1 | tee -a "$OUT/train.log"; }
-run train-vqvae --part object "${common[@]}" --steps "${STEPS_VQ_OBJECT:-500}" --batch 8 --lr 1e-3 \
-    --surface-weight 5 --restart-dead 100 $(resume train_vqvae_object.pt)
-run train-vqvae --part hand "${common[@]}" --steps "${STEPS_VQ_HAND:-300}" --batch 8 --lr 1e-3 \
-    --surface-weight 5 --restart-dead 100 $(resume train_vqvae_hand.pt)
+run train-vqvae --part object "${common[@]}" --steps "${STEPS_VQ_OBJECT:-150}" --batch 8 --lr 1e-3 \
+    --surface-weight 5 --restart-dead 50 $(resume train_vqvae_object.pt)
+run train-vqvae --part hand "${common[@]}" --steps "${STEPS_VQ_HAND:-100}" --batch 8 --lr 1e-3 \
+    --surface-weight 5 --restart-dead 50 $(resume train_vqvae_hand.pt)
 run train-encoder "${common[@]}" --steps "${STEPS_ENCODER:-3000}" --batch 4 --lr 1e-3 $(resume train_encoder.pt)

@@ -1,0 +1,124 @@
+"""Reconstruction against ground truth on held-out MuJoCo cell scenes: the baselines and StereoHO.
+
+    python benchmarks/reconstruction.py                       # the shipped StereoHO weights
+    python benchmarks/reconstruction.py --weights runs/sho/stereoho.pt --per-object 3 --out runs/bench_rec
+    python benchmarks/reconstruction.py --no-stereoho         # the geometric baselines only
+
+Scenes, backends and figures: ``perception.stereoho.evaluation``. Prints one table row per
+(views, backend): object / hand Chamfer (p50 over the held-object scenes; cm^2, the paper's sum
+over 2048-point sets and the mean form; a failed reconstruction counts as infinitely far), mean
+F-scores at 5 / 10 mm, the mean fraction of the top-10 grasps antipodal on the true object with the
+clearance box free of the true hand, the failure rate and the p50 latency of the call. Writes
+``OUT/reconstruction_summary.csv``, ``OUT/reconstruction_scenes.csv`` and ``OUT/reconstruction.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim.training_scenes import CellRenderer  # noqa: E402,I001  (sets MUJOCO_GL before mujoco is imported)
+
+from handover.config import load_config  # noqa: E402
+from perception.stereoho.evaluation import bench_scenes, make_backends, run_benchmark, summarise  # noqa: E402
+
+COLUMNS = [("views", "views", "{}"), ("backend", "backend", "{}"), ("object_cd_sum_cm2_p50", "obj CD sum", "{:.1f}"),
+           ("object_cd_mean_cm2_p50", "obj CD mean", "{:.3f}"), ("object_f5mm", "obj F@5", "{:.2f}"),
+           ("object_f10mm", "obj F@10", "{:.2f}"), ("hand_cd_sum_cm2_p50", "hand CD sum", "{:.1f}"),
+           ("hand_cd_mean_cm2_p50", "hand CD mean", "{:.3f}"), ("hand_f10mm", "hand F@10", "{:.2f}"),
+           ("grasp_ok_top10", "top-10 ok", "{:.2f}"), ("grasp_any_ok", "any ok", "{:.2f}"), ("failed", "failed", "{:.2f}"),
+           ("latency_ms_p50", "p50 ms", "{:.0f}")]
+
+
+def _table(summary: list[dict]) -> str:
+    head = " | ".join(h for _, h, _ in COLUMNS)
+    lines = ["| " + head + " |", "|" + "---|" * len(COLUMNS)]
+    for s in summary:
+        cells = []
+        for k, _, fmt in COLUMNS:
+            v = s.get(k, math.nan)
+            cells.append("inf" if isinstance(v, float) and math.isinf(v) else fmt.format(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _csv(path: Path, rows: list[dict]) -> None:
+    keys = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("scene", "object", "location", "backend", "views"), k))
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _plot(path: Path, summary: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    views = [v for v in ("stereo", "left", "right") if any(s["views"] == v for s in summary)]
+    backends = list(dict.fromkeys(s["backend"] for s in summary))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    for ax, (key, label, log) in zip(axes, (("object_cd_mean_cm2_p50", "object Chamfer, mean form (cm$^2$, p50)", True),
+                                            ("object_f10mm", "object F-score @ 10 mm", False),
+                                            ("grasp_ok_top10", "top-10 grasps ok on the true shapes", False))):
+        width = 0.8 / max(1, len(backends))
+        for j, b in enumerate(backends):
+            vals = [next((s[key] for s in summary if s["backend"] == b and s["views"] == v), np.nan) for v in views]
+            vals = [np.nan if isinstance(x, float) and math.isinf(x) else x for x in vals]
+            ax.bar(np.arange(len(views)) + j * width, vals, width, label=b)
+        ax.set_xticks(np.arange(len(views)) + 0.4 - width / 2, views)
+        ax.set_title(label)
+        if log:
+            ax.set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", default="", help="StereoHO checkpoint (default: the shipped weights)")
+    ap.add_argument("--config", type=Path, default=None, help="handover config YAML (reconstruction and grasp settings)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--per-object", type=int, default=3, help="held-out scenes per object (locations 1-3 in turn)")
+    ap.add_argument("--empty", type=int, default=3, help="empty-hand scenes")
+    ap.add_argument("--no-stereoho", action="store_true", help="the geometric baselines only")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench_reconstruction"))
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    cfg = load_config(args.config, args.overrides)
+    rec = cfg.perception.reconstruction
+    if args.weights:
+        rec = rec.model_copy(update={"weights": args.weights})
+    t0 = time.monotonic()
+    renderer = CellRenderer(cfg.cameras.views[0].width, cfg.cameras.views[0].height)
+    scenes = bench_scenes(renderer, per_object=args.per_object, empty=args.empty)
+    backends = make_backends(rec, stereoho=not args.no_stereoho)
+    rows = run_benchmark(scenes, backends, cfg.perception.grasps)
+    summary = summarise(rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    _csv(args.out / "reconstruction_scenes.csv", rows)
+    _csv(args.out / "reconstruction_summary.csv", summary)
+    _plot(args.out / "reconstruction.png", summary)
+    held = sum(1 for s in scenes if s.object is not None)
+    print(f"{len(scenes)} held-out cell scenes ({held} holding an object, {len(scenes) - held} empty hands), "
+          f"{time.monotonic() - t0:.0f} s; weights: {backends and (args.weights or rec.weights or 'shipped')}")
+    print(_table(summary))
+    for s in summary:
+        if s["backend"] == "stereoho_raw" and not math.isnan(s["empty_hand_object_points"]):
+            print(f"empty hands, {s['views']}: StereoHO raw predicts {s['empty_hand_object_points']:.0f} object points on average")
+    print(f"wrote {args.out}/reconstruction_summary.csv, reconstruction_scenes.csv, reconstruction.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
