@@ -386,7 +386,7 @@ class Runtime:
             seed=setup.seed if setup else self.cfg.run.seed + index, outcome=outcome, failure=failure,
             t_s=out.t_s, d_mm=m.d_mm if delivered else None, scores=scores.as_dict(),
             hand_contacts=m.hand_contacts, min_hand_clearance_m=m.min_hand_clearance_m, phases_s=out.phases_s,
-            grasp_attempts=out.grasp_attempts,
+            grasp_attempts=out.grasp_attempts, reconstruction_object_cd_cm2_p50=m.reconstruction_object_cd_cm2_p50,
         )
 
 

@@ -72,6 +72,7 @@ class TrialRecord:
     min_hand_clearance_m: float | None = None
     phases_s: dict[str, float] = field(default_factory=dict)
     grasp_attempts: int = 0
+    reconstruction_object_cd_cm2_p50: float | None = None  # sim: vs the true object surface (sim.recon_truth)
 
     def as_dict(self) -> dict[str, Any]:
         return _jsonable(self.__dict__)

@@ -29,6 +29,9 @@ class TrialMetrics:
     # After a release at the delivery pose: the object rests on the table (False: it fell over,
     # rolled or fell off). A release that leaves it anywhere else is not a delivery.
     placed: bool | None = None
+    # Sim: p50 over the trial's reconstructions of the object Chamfer against the true surface
+    # (cm^2, mean form; sim.recon_truth). None: no reconstruction, or no ground truth.
+    reconstruction_object_cd_cm2_p50: float | None = None
 
 
 class Scene(Protocol):

@@ -72,6 +72,10 @@ def build_mujoco_cell(cfg: HandoverConfig, spec: TrialSpec | None, *, seed: int,
                   location=None if spec.location is None else spec.location - 1, style=spec.style)
     sc = build_sim_cell(cfg, seed=seed, clock=clock, **kw)
     perceiver = ChainPerceiver.from_config(cfg, sc.observer, reachable=reachable_check(cfg))
+    from sim.recon_truth import ReconstructionScorer
+
+    # Every reconstruction is also scored against the world's truth; the trial records its p50.
+    perceiver.reconstructor = sc.scene.reconstruction_scorer = ReconstructionScorer(perceiver.reconstructor, sc.world.spec)
     cell = Cell(arm=sc.arm, gripper=sc.gripper, cameras=list(sc.cameras), perceiver=perceiver, scene=sc.scene)
     cell.extra["sim"] = sc  # type: ignore[attr-defined]
     return cell, sc.close

@@ -30,10 +30,13 @@ class SimScene:
         self.location = location
         self.style = style
         self.setup: TrialSetup | None = None
+        self.reconstruction_scorer = None  # a sim.recon_truth.ReconstructionScorer, set by handover.simrun
 
     def begin_trial(self, index: int) -> TrialSetup:
         seed = self.seed + index
         plan = self.world.reset_trial(seed=seed, style=self.style, location=self.location)
+        if self.reconstruction_scorer is not None:
+            self.reconstruction_scorer.reset()
         self.setup = TrialSetup(object=self.object_name, filled=self.filled, location=plan.location_index + 1,  # 1-based, as on the CLI
                                 style=self.style, seed=seed)
         return self.setup
@@ -60,5 +63,7 @@ class SimScene:
                 ratio = 1.0 if tilt <= lo else max(0.0, 1.0 - (tilt - lo) / (hi - lo))
         clearance = w.min_clearance_m if math.isfinite(w.min_clearance_m) else None
         placed = resting if st["released_by_person"] and not st["in_gripper"] else None
+        cd = self.reconstruction_scorer.take_p50() if self.reconstruction_scorer is not None else None
         return TrialMetrics(d_mm=d_mm, hand_contacts=w.hand_contact_events, min_hand_clearance_m=clearance,
-                            delivered_mass_ratio=ratio, upright=upright, placed=placed)
+                            delivered_mass_ratio=ratio, upright=upright, placed=placed,
+                            reconstruction_object_cd_cm2_p50=cd)
