@@ -57,6 +57,22 @@ def _csv(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
+def _read_csv(path: Path) -> list[dict]:
+    out = []
+    with path.open(newline="", encoding="utf-8") as f:
+        for r in csv.DictReader(f):
+            row: dict = {}
+            for k, v in r.items():
+                if v == "":
+                    continue
+                try:
+                    row[k] = float(v) if k not in ("object", "backend", "views") else v
+                except ValueError:
+                    row[k] = v
+            out.append(row)
+    return out
+
+
 def _plot(path: Path, summary: list[dict]) -> None:
     import matplotlib
 
@@ -92,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per-object", type=int, default=3, help="held-out scenes per object (locations 1-3 in turn)")
     ap.add_argument("--empty", type=int, default=3, help="empty-hand scenes")
     ap.add_argument("--no-stereoho", action="store_true", help="the geometric baselines only")
+    ap.add_argument("--backends", default="", help="comma-separated subset (visual_hull, visual_hull+depth, depth, "
+                    "stereoho_raw, stereoho, ground_truth); default all")
+    ap.add_argument("--merge", type=Path, default=None,
+                    help="a reconstruction_scenes.csv of the same scenes whose other backends' rows join the table")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_reconstruction"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -102,8 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     renderer = CellRenderer(cfg.cameras.views[0].width, cfg.cameras.views[0].height)
     scenes = bench_scenes(renderer, per_object=args.per_object, empty=args.empty)
-    backends = make_backends(rec, stereoho=not args.no_stereoho)
-    rows = run_benchmark(scenes, backends, cfg.perception.grasps)
+    wanted = {b for b in args.backends.split(",") if b}
+    stereoho = not args.no_stereoho and (not wanted or bool(wanted & {"stereoho", "stereoho_raw"}))
+    backends = {k: v for k, v in make_backends(rec, stereoho=stereoho).items() if not wanted or k in wanted}
+    rows = run_benchmark(scenes, backends, cfg.perception.grasps, oracle=not wanted or "ground_truth" in wanted)
+    if args.merge is not None:
+        have = {r["backend"] for r in rows}
+        rows = [r for r in _read_csv(args.merge) if r["backend"] not in have] + rows
     summary = summarise(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     _csv(args.out / "reconstruction_scenes.csv", rows)
