@@ -93,7 +93,7 @@ def _plot(path: Path, summary: list[dict]) -> None:
             ax.bar(np.arange(len(views)) + j * width, vals, width, label=b)
         ax.set_xticks(np.arange(len(views)) + 0.4 - width / 2, views)
         ax.set_title(label)
-        if log:
+        if log and any(isinstance(s.get(key), float) and 0 < s[key] < math.inf for s in summary):
             ax.set_yscale("log")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
@@ -110,8 +110,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-stereoho", action="store_true", help="the geometric baselines only")
     ap.add_argument("--backends", default="", help="comma-separated subset (visual_hull, visual_hull+depth, depth, "
                     "stereoho_raw, stereoho, ground_truth); default all")
-    ap.add_argument("--merge", type=Path, default=None,
-                    help="a reconstruction_scenes.csv of the same scenes whose other backends' rows join the table")
+    ap.add_argument("--merge", type=Path, action="append", default=[],
+                    help="a reconstruction_scenes.csv of the same scenes whose other backends' rows join the table "
+                         "(repeatable)")
+    ap.add_argument("--rename", default="", help="suffix for this run's backend names, e.g. ' (untrained)'")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_reconstruction"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -126,9 +128,11 @@ def main(argv: list[str] | None = None) -> int:
     stereoho = not args.no_stereoho and (not wanted or bool(wanted & {"stereoho", "stereoho_raw"}))
     backends = {k: v for k, v in make_backends(rec, stereoho=stereoho).items() if not wanted or k in wanted}
     rows = run_benchmark(scenes, backends, cfg.perception.grasps, oracle=not wanted or "ground_truth" in wanted)
-    if args.merge is not None:
+    for r in rows:
+        r["backend"] += args.rename
+    for path in args.merge:
         have = {r["backend"] for r in rows}
-        rows = [r for r in _read_csv(args.merge) if r["backend"] not in have] + rows
+        rows = [r for r in _read_csv(path) if r["backend"] not in have] + rows
     summary = summarise(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     _csv(args.out / "reconstruction_scenes.csv", rows)
