@@ -43,7 +43,9 @@ def test_missing_and_empty_weights_name_the_config_key(tmp_path, tiny_rec_cfg) -
     cfg = tiny_rec_cfg.model_copy(update={"weights": str(tmp_path / "none.pt")})
     with pytest.raises(CheckpointError, match=r"perception\.reconstruction\.weights: .*none\.pt.* does not exist"):
         make_reconstructor(cfg)
-    with pytest.raises(InputError, match=r"perception\.reconstruction\.weights is empty"):
+    # No weights: the shipped ones, which a config with other sizes contradicts (naming the keys and the fix).
+    with pytest.raises(InputError, match=r"architecture the shipped weights do not have \(.*patch: 8 \(shipped 4\).*"
+                                         r"set perception\.reconstruction\.weights"):
         make_reconstructor(tiny_rec_cfg.model_copy(update={"weights": ""}))
 
 
