@@ -16,6 +16,7 @@ import torch
 import torch.multiprocessing as tmp_mp
 
 from perception.stereoho.model import ModelConfig
+from perception.stereoho.vqvae import PatchVQVAE
 
 CFG = ModelConfig(grid=16, patch=4, truncation_m=0.04, codebook_size=16, embed_dim=8, vqvae_channels=16,
                   backbone_width=8, crop_px=32, head_channels=8, head_blocks=1, head_attention=False, cube_m=0.32)
@@ -59,8 +60,8 @@ def test_two_process_gloo_training_keeps_the_replicas_in_sync(tmp_path) -> None:
     r0 = torch.load(tmp_path / "rank0.pt", weights_only=False)
     r1 = torch.load(tmp_path / "rank1.pt", weights_only=False)
     assert r0["ddp"] == r1["ddp"] == "DistributedDataParallel"
-    init = {k: v for k, v in __import__("perception.stereoho.vqvae", fromlist=["PatchVQVAE"]).PatchVQVAE(
-        CFG.vqvae_spec).state_dict().items()}
+    torch.manual_seed(0)  # the ranks' initial weights (train_vqvae seeds with opt.seed = 0)
+    init = PatchVQVAE(CFG.vqvae_spec).state_dict()
     changed = 0
     for k, v in r0["state"].items():
         assert torch.equal(v, r1["state"][k]), f"{k} differs between the ranks"
