@@ -102,9 +102,11 @@ def test_wrong_depth_size_is_an_input_error(cup_scene: Scene) -> None:
 def test_factory_backends() -> None:
     assert make_reconstructor(ReconstructionConfig(type="visual_hull")).name == "visual_hull"
     assert make_reconstructor(ReconstructionConfig(type="depth")).name == "depth"
-    # stereoho is a real backend: without a checkpoint it says which key to set.
+    # stereoho is a real backend: with no weights key it loads the shipped weights; a checkpoint
+    # that is not there says which key to set.
+    assert make_reconstructor(ReconstructionConfig(type="stereoho")).name == "stereoho"
     with pytest.raises(Exception, match=r"perception\.reconstruction\.weights"):
-        make_reconstructor(ReconstructionConfig(type="stereoho"))
+        make_reconstructor(ReconstructionConfig(type="stereoho", weights="/nonexistent/stereoho.pt"))
 
 
 def test_config_rejects_inconsistent_sizes() -> None:
