@@ -126,7 +126,7 @@ def test_no_wrist_pose_and_cuda_without_a_gpu(weights, tiny_rec_cfg, scene) -> N
 
 
 def test_crop_transform_maps_projected_points_into_the_crop(scene, tiny_cfg) -> None:
-    calib, hm, om = scene.calibs[0], scene.hand_masks[0], scene.object_masks[0]
+    hm, om = scene.hand_masks[0], scene.object_masks[0]
     box = crop_box(hm, om, pad=1.3, out_px=64)
     crop = make_crop(scene.images[0], hm, om, box)
     # Object-mask pixels (source) land on object-mask pixels of the crop's 4th channel.
