@@ -38,7 +38,7 @@ _ROOT = Path(__file__).resolve().parents[1]
 # Run as a script: the project root first, and not this folder (its perception.py would shadow the package).
 sys.path[:] = [str(_ROOT)] + [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from handover.types import CameraCalibration  # noqa: E402
+from core.types import CameraCalibration  # noqa: E402
 from perception.cameras.calibration_file import calibration_from_mapping  # noqa: E402
 from perception.triangulation import project_base_points  # noqa: E402
 

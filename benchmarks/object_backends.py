@@ -27,7 +27,7 @@ sys.path[:] = [str(_ROOT)] + [p for p in sys.path if p not in (str(_ROOT), str(P
 
 import numpy as np  # noqa: E402
 
-from handover.errors import InputError  # noqa: E402
+from core.errors import InputError  # noqa: E402
 from perception.config import HandConfig, ObjectConfig  # noqa: E402
 
 

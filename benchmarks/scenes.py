@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from handover.types import (
+from core.types import (
     CameraCalibration,
     CameraFrame,
     Mat4,

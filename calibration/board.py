@@ -19,8 +19,8 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from handover.errors import InputError
-from handover.types import Mat4
+from core.errors import InputError
+from core.types import Mat4
 
 logger = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.dataset import Intrinsics
-from control.errors import HardwareError
+from core.errors import HardwareError
 
 logger = logging.getLogger(__name__)
 

@@ -27,9 +27,9 @@ from calibration.quality import evaluate
 from calibration.robot import CaptureRobot
 from calibration.solver import Setup, SolveError, opencv_inputs, solve_handeye
 from calibration.pipeline import check_diversity
-from handover.errors import InputError
-from handover.geometry import pose_distance
-from handover.types import Mat4
+from core.errors import InputError
+from core.geometry import pose_distance
+from core.types import Mat4
 
 logger = logging.getLogger(__name__)
 

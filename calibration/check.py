@@ -27,8 +27,8 @@ from calibration.quality import Quality, SampleResidual, evaluate
 from calibration.result import CalibrationResult
 from calibration.robot import CaptureRobot
 from calibration.solver import opencv_inputs
-from handover.errors import InputError
-from handover.types import Mat4, invert
+from core.errors import InputError
+from core.types import Mat4, invert
 
 logger = logging.getLogger(__name__)
 

@@ -18,9 +18,10 @@ from calibration.camera import ColourCamera, RealSenseColourCamera
 from calibration.config import CalibrationConfig, calibration_section
 from calibration.robot import CaptureRobot, RtdeRobot
 from calibration.solver import METHODS
-from control.errors import HardwareError
-from handover.config import ConfigError, HandoverConfig, load_config
-from handover.errors import ExitCode, InputError
+from core.errors import HardwareError
+from core.errors import ConfigError
+from handover.config import HandoverConfig, load_config
+from core.errors import ExitCode, InputError
 from perception.config import CameraConfig
 
 logger = logging.getLogger(__name__)

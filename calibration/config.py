@@ -10,7 +10,7 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
-from handover.configbase import Section
+from core.configbase import Section
 
 
 class BoardConfig(Section):

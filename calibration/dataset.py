@@ -27,9 +27,9 @@ import yaml
 from numpy.typing import NDArray
 
 from calibration.board import BoardSpec, load_board, save_board
-from handover.errors import InputError
-from handover.geometry import pose_from_vector, vector_from_pose
-from handover.types import Mat4
+from core.errors import InputError
+from core.geometry import pose_from_vector, vector_from_pose
+from core.types import Mat4
 
 logger = logging.getLogger(__name__)
 

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from calibration.board import BoardView, project
 from calibration.quality import mean_pose
 from calibration.solver import Setup, SolveError, opencv_inputs, refine, solve_handeye
-from handover.types import Mat4, invert
+from core.types import Mat4, invert
 
 logger = logging.getLogger(__name__)
 

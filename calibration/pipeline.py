@@ -15,8 +15,8 @@ from calibration.quality import Diversity, Quality, SampleResidual, evaluate, mo
 from calibration.holdout import HeldOut, kfold
 from calibration.solver import Setup, SolveError, opencv_inputs, refine, solve_handeye
 from calibration.uncertainty import Candidate, Uncertainty, advice, auto_advice, bootstrap, estimate
-from handover.errors import InputError
-from handover.types import Mat4, invert
+from core.errors import InputError
+from core.types import Mat4, invert
 
 logger = logging.getLogger(__name__)
 

@@ -20,8 +20,8 @@ from scipy.spatial.transform import Rotation
 from calibration.board import BoardSpec, project
 from calibration.config import CalibrationConfig
 from calibration.dataset import Intrinsics
-from handover.geometry import rotation_angle
-from handover.types import Mat4, invert
+from core.geometry import rotation_angle
+from core.types import Mat4, invert
 
 logger = logging.getLogger(__name__)
 

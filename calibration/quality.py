@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from calibration.board import BoardView, project
-from handover.types import Mat4, invert
+from core.types import Mat4, invert
 
 logger = logging.getLogger(__name__)
 

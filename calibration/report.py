@@ -12,8 +12,8 @@ from calibration.config import CalibrationConfig
 from calibration.pipeline import Solution
 from calibration.quality import Quality
 from calibration.result import KEYS
-from handover.geometry import rotation_angle
-from handover.types import Mat4
+from core.geometry import rotation_angle
+from core.types import Mat4
 
 
 def transform_lines(name: str, T: Mat4) -> list[str]:

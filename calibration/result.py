@@ -24,8 +24,8 @@ import yaml
 from calibration.dataset import Intrinsics, intrinsics_from_dict
 from calibration.pipeline import Solution
 from calibration.solver import Setup
-from handover.errors import InputError
-from handover.types import Mat4
+from core.errors import InputError
+from core.types import Mat4
 
 KEYS: dict[str, tuple[str, str]] = {"eye-to-hand": ("T_base_cam", "T_tcp_board"), "eye-in-hand": ("T_tcp_cam", "T_base_board")}
 

@@ -15,9 +15,9 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from control.errors import HardwareError
-from handover.geometry import pose_distance, pose_from_vector, vector_from_pose
-from handover.types import Mat4
+from core.errors import HardwareError
+from core.geometry import pose_distance, pose_from_vector, vector_from_pose
+from core.types import Mat4
 
 logger = logging.getLogger(__name__)
 

@@ -25,8 +25,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from handover.geometry import rotation_angle
-from handover.types import Mat4, invert
+from core.geometry import rotation_angle
+from core.types import Mat4, invert
 
 logger = logging.getLogger(__name__)
 

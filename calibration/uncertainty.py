@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from calibration.board import BoardSpec, project
-from handover.types import Mat4, invert
+from core.types import Mat4, invert
 
 if TYPE_CHECKING:
     from calibration.config import CalibrationConfig

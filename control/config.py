@@ -10,7 +10,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from handover.configbase import Section
+from core.configbase import Section
 
 Vec3 = list[float]
 PoseVec = list[float]  # UR pose vector [x, y, z, rx, ry, rz] (m, axis-angle rad), base frame

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from control.config import GripperConfig, RobotConfig
 from control.dashboard import DASHBOARD_PORT, DashboardProbe
-from control.errors import HardwareError
+from core.errors import HardwareError
 
 logger = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mat4, Points
+from core.types import Mat4, Points
 
 
 class SafetyStatus(enum.Enum):
@@ -65,7 +65,7 @@ class Arm(ABC):
     def start(self) -> None:
         """Connect and start the control thread. Blocks until the first state is published.
 
-        Raises ``control.errors.HardwareError`` with an operator sentence when it cannot connect.
+        Raises ``core.errors.HardwareError`` with an operator sentence when it cannot connect.
         """
 
     @abstractmethod

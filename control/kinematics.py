@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mat4
+from core.types import Mat4
 
 TWO_PI = 2.0 * math.pi
 # UR joints turn +-360 deg; IK solutions are unwrapped into this range nearest the current joints.

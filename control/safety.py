@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.interface import SafetyEvent
-from handover.types import Points
+from core.types import Points
 
 # Direction-proportional per-axis limits never go below this fraction of the cap, so an axis the
 # path barely uses can still correct noise; it lets the speed norm exceed the cap by at most

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from control.backends.base import RobotBackend, RobotSample
 from control.config import ControlConfig, SafetyConfig
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.interface import Arm, ArmState, SafetyEvent, SafetyStatus
 from control.rotations import matrix_from_rotvec, orthonormalize, rotvec_from_matrix
 from control.safety import (
@@ -42,8 +42,8 @@ from control.safety import (
     tracking_axis_limits,
 )
 from control.timing import CycleStats
-from handover.geometry import rotation_angle
-from handover.types import Mat4, Points
+from core.geometry import rotation_angle
+from core.types import Mat4, Points
 
 logger = logging.getLogger(__name__)
 

@@ -22,16 +22,16 @@ from typing import Any
 
 import numpy as np
 
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.interface import Arm, Gripper
 from handover.config import HandoverConfig
-from handover.errors import ExitCode, InputError, NotAvailableError, exit_code_for
+from core.errors import ExitCode, InputError, NotAvailableError, exit_code_for
 from handover.fsm import HandoverTask, TrialOutcome
-from handover.latest import Latest
+from core.latest import Latest
 from handover.records import RunRecords, TrialRecord
-from handover.scene import Scene, TrialMetrics, TrialSetup
+from core.scene import Scene, TrialMetrics, TrialSetup
 from handover.scores import score_trial
-from handover.types import CameraFrame, HandoverTarget, StereoFrame
+from core.types import CameraFrame, HandoverTarget, StereoFrame
 from perception.cameras.base import Camera
 from perception.cameras.sync import StereoSync
 from perception.cameras.sync_health import SyncMonitor

@@ -15,8 +15,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from handover import interrupts
-from handover.config import ConfigError, HandoverConfig, default_config_path, load_config
-from handover.errors import ExitCode, InputError, exit_code_for
+from core.errors import ConfigError
+from handover.config import HandoverConfig, default_config_path, load_config
+from core.errors import ExitCode, InputError, exit_code_for
 from handover.logs import add_file_log, setup_logging
 from handover.records import RunRecords
 

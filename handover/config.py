@@ -18,7 +18,8 @@ from pydantic import Field, ValidationError, model_validator
 
 from calibration.config import CalibrationConfig
 from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig
-from handover.configbase import Section
+from core.configbase import Section
+from core.errors import ConfigError
 from perception.config import CamerasConfig, PerceptionConfig
 from sim.config import SimConfig
 
@@ -27,10 +28,6 @@ log = logging.getLogger(__name__)
 PoseVec = list[float]
 
 DEFAULT_CONFIG_NAME = "default.yaml"
-
-
-class ConfigError(ValueError):
-    """A config file or override is unusable. The message is one sentence for the operator."""
 
 
 class TaskConfig(Section):

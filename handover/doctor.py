@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from handover.config import HandoverConfig
-from handover.errors import InputError
+from core.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from handover.config import HandoverConfig
-from handover.errors import InputError
-from handover.types import HandoverTarget, StereoFrame
+from core.errors import InputError
+from core.types import HandoverTarget, StereoFrame
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ class DryRunOutputs:
         points = {}
         kept = perceiver.tracker.kept
         if kept is not None and obs.T_base_wrist is not None:
-            from handover.types import transform_points
+            from core.types import transform_points
 
             points = {"hand": transform_points(obs.T_base_wrist, kept.hand_points_wrist),
                       "object": transform_points(obs.T_base_wrist, kept.object_points_wrist)}

@@ -20,13 +20,13 @@ from typing import Any
 import numpy as np
 from transitions.extensions.asyncio import AsyncMachine
 
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.interface import MIN_HELD_WIDTH_M, Arm, ArmState, GripResult, Gripper, SafetyStatus
 from handover.config import TaskConfig
-from handover.geometry import pose_distance, pose_from_vector, translate_along_z
-from handover.latest import Latest
+from core.geometry import pose_distance, pose_from_vector, translate_along_z
+from core.latest import Latest
 from handover.records import RunRecords
-from handover.types import HandoverTarget, Mat4
+from core.types import HandoverTarget, Mat4
 
 log = logging.getLogger(__name__)
 

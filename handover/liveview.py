@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from handover.types import HandoverTarget, StereoFrame
+from core.types import HandoverTarget, StereoFrame
 
 
 def attach_live_view(runtime: Any, *, save: str | None = None) -> None:

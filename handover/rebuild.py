@@ -15,7 +15,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from handover.errors import InputError
+from core.errors import InputError
 from handover.records import TrialRecord, summary_body, write_summary_file
 from handover.scores import score_trial
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from handover.config import HandoverConfig, dump_config
-from handover.errors import InputError
+from core.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -22,10 +22,10 @@ from typing import Any
 
 from handover.app import Cell, Runtime
 from handover.config import HandoverConfig
-from control.errors import HardwareError
-from handover.errors import ExitCode, InputError
+from core.errors import HardwareError
+from core.errors import ExitCode, InputError
 from handover.records import RunRecords
-from handover.types import Mat4
+from core.types import Mat4
 
 log = logging.getLogger(__name__)
 

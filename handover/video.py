@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, HandoverTarget, StereoFrame, transform_points
+from core.types import CameraCalibration, HandoverTarget, StereoFrame, transform_points
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from handover.config import HandoverConfig
-from handover.types import GraspSet, HandoverTarget, Mat4, Observation, Reconstruction, StereoFrame, invert
+from core.types import GraspSet, HandoverTarget, Mat4, Observation, Reconstruction, StereoFrame, invert
 from perception.grasps import AntipodalPlanner, GraspSelector
 from perception.observer import Observer
 from perception.pipeline import Perceiver

@@ -11,7 +11,7 @@ import logging
 from dataclasses import dataclass
 from typing import Callable
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.config import PerceptionConfig
 
 log = logging.getLogger(__name__)

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from handover.configbase import Section
+from core.configbase import Section
 
 
 class CameraConfig(Section):

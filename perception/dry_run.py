@@ -26,7 +26,7 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Observation
+from core.types import Observation
 
 
 def _num(x: float) -> float | None:

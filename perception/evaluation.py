@@ -34,8 +34,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError
-from handover.types import CameraCalibration, StereoFrame
+from core.errors import InputError
+from core.types import CameraCalibration, StereoFrame
 from perception.triangulation import triangulate_points
 
 log = logging.getLogger(__name__)

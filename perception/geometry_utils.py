@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, Mat4
+from core.types import CameraCalibration, Mat4
 
 logger = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
-from handover.types import Observation, StereoFrame
+from core.types import Observation, StereoFrame
 
 
 class Observer(ABC):

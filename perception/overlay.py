@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, Observation, StereoFrame
+from core.types import CameraCalibration, Observation, StereoFrame
 from perception.hands.base import FINGER_CHAINS
 from perception.triangulation import mask_centroid, project_base_points
 

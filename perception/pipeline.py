@@ -15,16 +15,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from handover.latest import Latest
-from handover.types import HandoverTarget, Mat4, Points, StereoFrame
+from core.latest import Latest
+from core.types import HandoverTarget, Mat4, Points, StereoFrame
 
 log = logging.getLogger(__name__)
 
 
 def _expected(exc: BaseException) -> bool:
     """A device fault (the gripper the scripted chain reads, a camera) is not a bug: no traceback."""
-    from control.errors import HardwareError
-    from handover.errors import InputError
+    from core.errors import HardwareError
+    from core.errors import InputError
 
     return isinstance(exc, (HardwareError, InputError))
 

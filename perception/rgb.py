@@ -26,8 +26,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from handover.errors import InputError
-from handover.types import Box, CameraCalibration, CameraFrame, Mat4, Observation, StereoFrame, ViewObservation
+from core.errors import InputError
+from core.types import Box, CameraCalibration, CameraFrame, Mat4, Observation, StereoFrame, ViewObservation
 from perception.config import CameraConfig, PerceptionConfig
 from perception.hands import HandDetection, HandDetector, make_hand_detector
 from perception.hands.mask import hand_silhouette

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration
+from core.types import CameraCalibration
 
 MIN_DEPTH_M = 0.05  # a triangulated point closer than this to a camera (or behind it) is invalid
 

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import NotAvailableError
-from handover.types import Mat4, Observation, StereoFrame
+from core.errors import NotAvailableError
+from core.types import Mat4, Observation, StereoFrame
 
 
 # The rerun-sdk versions this module is tested with (pyproject's viz extra says the same).

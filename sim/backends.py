@@ -26,11 +26,11 @@ from control.backends.sim import SimRobotBackend  # noqa: E402
 
 from control.backends.base import RobotBackend, RobotSample  # noqa: E402
 from control.config import GripperConfig  # noqa: E402
-from control.errors import HardwareError  # noqa: E402
+from core.errors import HardwareError  # noqa: E402
 from control.interface import MIN_HELD_WIDTH_M, Gripper, GripResult, SafetyEvent, SafetyStatus  # noqa: E402
 from control.kinematics import fk, ik_nearest  # noqa: E402
 from control.timing import PeriodicSleeper  # noqa: E402
-from handover.types import CameraCalibration, CameraFrame, Mat4  # noqa: E402
+from core.types import CameraCalibration, CameraFrame, Mat4  # noqa: E402
 from perception.cameras.base import Camera  # noqa: E402
 
 logger = logging.getLogger(__name__)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, Mat4
+from core.types import CameraCalibration, Mat4
 
 HANDOVER_ZONE_M = np.array([0.60, 0.0, 0.35])  # where the cameras point
 # Tripod heads: 0.8 m either side of the arm, 0.35 m above the table, slightly behind the base.

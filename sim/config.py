@@ -11,7 +11,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from handover.configbase import Section
+from core.configbase import Section
 
 Vec3 = list[float]
 

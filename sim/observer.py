@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from handover.types import Observation, StereoFrame, ViewObservation
+from core.types import Observation, StereoFrame, ViewObservation
 from perception.observer import Observer
 from perception.triangulation import triangulate_centroid
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mat4
+from core.types import Mat4
 from sim.config import SimConfig
 from sim.objects import ObjectSpec
 

@@ -16,7 +16,7 @@ import threading
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Observation, StereoFrame
+from core.types import Observation, StereoFrame
 from perception.reconstruction.base import ReconstructionResult, Reconstructor
 from perception.stereoho.metrics import chamfer_cm2, resample
 from perception.stereoho.synthetic import Part, Primitive

@@ -25,8 +25,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from control.errors import HardwareError
-from handover.types import CameraCalibration, CameraFrame
+from core.errors import HardwareError
+from core.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera
 from sim.backends import SegmentationRenderer, frame_from_render
 from sim.world import Truth, World

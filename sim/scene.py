@@ -1,4 +1,4 @@
-"""The MuJoCo cell as a ``handover.scene.Scene``: trial set-up and the trial's measurements."""
+"""The MuJoCo cell as a ``core.scene.Scene``: trial set-up and the trial's measurements."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from handover.scene import TrialMetrics, TrialSetup
+from core.scene import TrialMetrics, TrialSetup
 from sim.world import World
 
 log = logging.getLogger(__name__)

@@ -19,9 +19,9 @@ import numpy as np
 
 from control.interface import Gripper
 from handover.config import ScriptedConfig, TaskConfig
-from handover.geometry import translate_along_z
-from handover.scene import TrialMetrics, TrialSetup
-from handover.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
+from core.geometry import translate_along_z
+from core.scene import TrialMetrics, TrialSetup
+from core.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
 from perception.cameras.base import Camera
 from perception.pipeline import Perceiver
 

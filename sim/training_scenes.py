@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from handover.types import CameraCalibration, CameraFrame, Mat4, Observation, StereoFrame, ViewObservation  # noqa: E402
+from core.types import CameraCalibration, CameraFrame, Mat4, Observation, StereoFrame, ViewObservation  # noqa: E402
 from perception.stereoho.synthetic import Part, Primitive, capsule_between  # noqa: E402
 from sim.cell import CAMERA_EYES_M, D435_FX_PX_AT_640, HANDOVER_ZONE_M, default_calibration, look_at  # noqa: E402
 from sim.config import SimConfig  # noqa: E402

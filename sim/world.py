@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 from control.kinematics import UR_DH, DHParams  # noqa: E402
-from handover.types import CameraCalibration, Mat4  # noqa: E402
+from core.types import CameraCalibration, Mat4  # noqa: E402
 from sim.config import SimConfig  # noqa: E402
 from sim.objects import ObjectSpec, get_object  # noqa: E402
 from sim.person import PALM_CENTRE_W, PALM_HALF_M, Person, PersonPlan, draw_plan  # noqa: E402

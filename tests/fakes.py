@@ -12,8 +12,8 @@ from collections.abc import Callable
 import numpy as np
 
 from control.interface import Arm, ArmState, GripResult, Gripper, SafetyEvent, SafetyStatus
-from handover.geometry import rotation_error
-from handover.types import HandoverTarget, Mat4
+from core.geometry import rotation_error
+from core.types import HandoverTarget, Mat4
 from scipy.spatial.transform import Rotation
 
 
@@ -128,7 +128,7 @@ class FakeGripper(Gripper):
         self.commands.append("grasp")
         time.sleep(self.stroke_s)
         if self.fault_on_grasp:
-            from control.errors import HardwareError
+            from core.errors import HardwareError
             raise HardwareError("gripper fault 0x0A: check the gripper cable")
         held = self.holds()
         self._width = self.object_width_m if held else 0.0

@@ -15,10 +15,10 @@ import pytest
 
 from handover.app import Cell, Runtime
 from handover.config import load_config
-from handover.errors import ExitCode
-from handover.geometry import pose_from_vector
+from core.errors import ExitCode
+from core.geometry import pose_from_vector
 from handover.records import RunRecords
-from handover.types import CameraFrame
+from core.types import CameraFrame
 from perception.cameras.factory import make_cameras
 from perception.cameras.sync import StereoSync
 from perception.cameras.sync_health import SyncMonitor

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from handover.config import HandoverConfig
-from handover.types import Observation, StereoFrame
+from core.types import Observation, StereoFrame
 from perception.chain import ChainPerceiver
 from perception.observer import Observer
 from tests.perception.synthetic import DEFAULT_T_BASE_WRIST, make_scene

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from handover.config import ConfigError, HandoverConfig, load_config
+from core.errors import ConfigError
+from handover.config import HandoverConfig, load_config
 
 ROOT = Path(__file__).resolve().parent.parent
 

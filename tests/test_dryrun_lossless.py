@@ -20,10 +20,10 @@ import pytest
 
 from handover.app import Cell, Runtime
 from handover.config import load_config
-from handover.errors import ExitCode, InputError
-from handover.geometry import pose_from_vector
+from core.errors import ExitCode, InputError
+from core.geometry import pose_from_vector
 from handover.records import RunRecords
-from handover.types import HandoverTarget, Mat4, StereoFrame
+from core.types import HandoverTarget, Mat4, StereoFrame
 from perception.cameras.factory import make_cameras
 from perception.cameras.recording import recording_entry, write_recording_yaml
 from perception.pipeline import Perceiver

@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.interface import SafetyStatus
 from handover.config import HandoverConfig, TaskConfig
 from handover.fsm import STATES, HandoverTask, mermaid_diagram
-from handover.geometry import pose_from_vector
-from handover.latest import Latest
+from core.geometry import pose_from_vector
+from core.latest import Latest
 from handover.records import RunRecords
-from handover.types import HandoverTarget
+from core.types import HandoverTarget
 from tests.fakes import FakeArm, FakeGripper, side_grasp_target
 
 OBJECT_P = np.array([0.60, 0.0, 0.35])

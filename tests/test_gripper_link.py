@@ -18,7 +18,7 @@ import pytest
 from control.gripper.stroke import pos_from_width
 from handover.app import Runtime, build_cell
 from handover.config import HandoverConfig, load_config
-from handover.errors import ExitCode, HardwareError
+from core.errors import ExitCode, HardwareError
 from handover.records import RunRecords
 from tests.control.fake_urcap import FakeGripperBehaviour, FakeURCap
 

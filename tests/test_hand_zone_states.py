@@ -20,9 +20,9 @@ import pytest
 
 from handover.app import Runtime, build_cell
 from handover.config import load_config
-from handover.errors import ExitCode
+from core.errors import ExitCode
 from handover.records import RunRecords
-from handover.types import HandoverTarget, Mat4, StereoFrame
+from core.types import HandoverTarget, Mat4, StereoFrame
 from perception.pipeline import Perceiver
 from sim.scripted import ScriptedPerceiver
 

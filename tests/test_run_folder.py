@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from handover.errors import ExitCode, InputError
+from core.errors import ExitCode, InputError
 from handover.records import RunRecords
 from tests.test_runtime import make_runtime
 

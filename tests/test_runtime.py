@@ -16,8 +16,8 @@ import pytest
 
 from handover.app import Cell, Runtime
 from handover.config import HandoverConfig, ScriptedConfig, TaskConfig, load_config
-from handover.errors import ExitCode
-from handover.geometry import pose_from_vector
+from core.errors import ExitCode
+from core.geometry import pose_from_vector
 from handover.records import RunRecords
 from perception.cameras.factory import make_cameras
 from sim.scripted import ScriptedPerceiver, ScriptedPerson

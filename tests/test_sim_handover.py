@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from handover.config import load_config
-from handover.errors import ExitCode
+from core.errors import ExitCode
 from handover.records import RunRecords
 from handover.simrun import TrialSpec, run_trials
 

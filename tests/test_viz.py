@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from handover.errors import NotAvailableError
+from core.errors import NotAvailableError
 
 ROOT = Path(__file__).resolve().parent.parent
 rr = pytest.importorskip("rerun", reason="the viz extra is part of make test: pip install -e '.[viz]'")

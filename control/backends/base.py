@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.interface import SafetyEvent, SafetyStatus
-from handover.types import Mat4
+from core.types import Mat4
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.backends.base import RobotBackend, RobotSample
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.interface import SafetyEvent, SafetyStatus
 from control.kinematics import fk, ik_nearest
 from control.timing import PeriodicSleeper
-from handover.types import Mat4
+from core.types import Mat4
 
 logger = logging.getLogger(__name__)
 

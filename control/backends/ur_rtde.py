@@ -31,10 +31,10 @@ import numpy as np
 from control.backends.base import RobotBackend, RobotSample
 from control.config import RobotConfig
 from control.dashboard import DashboardProbe, parse_polyscope_version
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.interface import SafetyStatus
 from control.rotations import matrix_from_rotvec, rotvec_from_matrix
-from handover.types import Mat4
+from core.types import Mat4
 
 logger = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable
 
 from control.config import GripperConfig
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.interface import Gripper, GripResult
 
 logger = logging.getLogger(__name__)

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 
 from control.config import GripperConfig
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.gripper.stroke import width_from_pos
 from control.interface import Gripper, GripResult
 

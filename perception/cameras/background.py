@@ -15,8 +15,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from control.errors import HardwareError
-from handover.errors import InputError
+from core.errors import HardwareError
+from core.errors import InputError
 from perception.cameras.base import Camera, EndOfStream
 
 log = logging.getLogger(__name__)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
-from handover.types import CameraCalibration, CameraFrame
+from core.types import CameraCalibration, CameraFrame
 
 
 class EndOfStream(Exception):

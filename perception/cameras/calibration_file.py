@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from handover.errors import InputError
-from handover.types import CameraCalibration
+from core.errors import InputError
+from core.types import CameraCalibration
 
 
 def calibration_from_mapping(data: Mapping[str, Any], name: str, where: str) -> CameraCalibration:

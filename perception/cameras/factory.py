@@ -5,8 +5,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from handover.errors import InputError, NotAvailableError
-from handover.types import CameraCalibration
+from core.errors import InputError, NotAvailableError
+from core.types import CameraCalibration
 from perception.cameras.base import Camera
 from perception.cameras.calibration_file import load_calibration
 from perception.cameras.recording import make_recording_cameras

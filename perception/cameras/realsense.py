@@ -22,9 +22,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from control.errors import HardwareError
-from handover.errors import InputError, NotAvailableError
-from handover.types import CameraCalibration, CameraFrame
+from core.errors import HardwareError
+from core.errors import InputError, NotAvailableError
+from core.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera
 from perception.cameras.timebase import TimestampMapper
 

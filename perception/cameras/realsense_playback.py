@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError
-from handover.types import CameraCalibration, CameraFrame
+from core.errors import InputError
+from core.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera, EndOfStream
 from perception.cameras.realsense import POLL_MS, _color_rgb, import_pyrealsense2
 from perception.cameras.timebase import PlaybackTimebase

@@ -18,9 +18,9 @@ import cv2
 import numpy as np
 import yaml
 
-from control.errors import HardwareError
-from handover.errors import InputError
-from handover.types import CameraCalibration, CameraFrame, StereoFrame
+from core.errors import HardwareError
+from core.errors import InputError
+from core.types import CameraCalibration, CameraFrame, StereoFrame
 from perception.cameras.base import Camera
 
 log = logging.getLogger(__name__)

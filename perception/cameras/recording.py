@@ -35,9 +35,9 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.cameras.calibration_file import calibration_from_mapping
-from handover.types import CameraCalibration, CameraFrame
+from core.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera, EndOfStream
 from perception.cameras.timebase import PlaybackTimebase
 # The writing half lives in recorder.py; its names stay importable from here.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from collections import deque
 
-from handover.types import CameraCalibration, CameraFrame, StereoFrame
+from core.types import CameraCalibration, CameraFrame, StereoFrame
 
 log = logging.getLogger(__name__)
 

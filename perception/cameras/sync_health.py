@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from handover.types import CameraFrame, StereoFrame
+from core.types import CameraFrame, StereoFrame
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ import threading
 from collections.abc import Callable
 
 from perception.cameras.base import Camera, EndOfStream
-from handover.types import CameraFrame
+from core.types import CameraFrame
 
 log = logging.getLogger(__name__)
 

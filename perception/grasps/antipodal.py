@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import GraspSet, Points
+from core.types import GraspSet, Points
 from perception.config import GraspConfig
 from perception.grasps.frames import chunks, frames_from_axes, local_coordinates, points_in_box
 from perception.grasps.normals import estimate_normals

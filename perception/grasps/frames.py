@@ -1,6 +1,6 @@
 """Grasp-frame arithmetic, vectorised over many grasps and many points.
 
-Grasp frame (see ``handover.types.GraspSet``): z = approach axis (palm toward object), x = closing
+Grasp frame (see ``core.types.GraspSet``): z = approach axis (palm toward object), x = closing
 direction between the fingers, y = z x x; the origin is the point between the fingertips.
 """
 
@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mat4, Points
+from core.types import Mat4, Points
 
 logger = logging.getLogger(__name__)
 

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from handover.types import Points
+from core.types import Points
 
 logger = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from handover.geometry import translate_along_z
-from handover.types import GraspSet, Mat4
+from core.geometry import translate_along_z
+from core.types import GraspSet, Mat4
 from perception.config import GraspConfig
 from perception.geometry_utils import is_rigid
 from perception.grasps.frames import FLIP_Z, grasps_in_base, rotation_angles

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from handover.types import Box
+from core.types import Box
 from perception.config import HandConfig
 from perception.hands.base import HandDetection, HandDetector
 

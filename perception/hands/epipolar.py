@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from handover.types import CameraCalibration
+from core.types import CameraCalibration
 from perception.config import HandConfig
 from perception.hands.base import HandDetection
 from perception.hands.mediapipe_hands import Region, square_region

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mask
+from core.types import Mask
 from perception.config import HandConfig
 from perception.hands.base import FINGER_CHAINS, MIDDLE_MCP, PALM, WRIST
 

@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import NotAvailableError
-from handover.types import Box
+from core.errors import NotAvailableError
+from core.types import Box
 from perception.config import HandConfig
 from perception.hands.base import HandDetection, HandDetector, box_from_landmarks
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Box, Mask
+from core.types import Box, Mask
 from perception.hands.base import HandDetection
 
 

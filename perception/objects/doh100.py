@@ -23,8 +23,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError, NotAvailableError, missing_file_reason
-from handover.types import Box, Mask
+from core.errors import InputError, NotAvailableError, missing_file_reason
+from core.types import Box, Mask
 from perception.config import ObjectConfig
 from perception.hands.base import HandDetection
 from perception.objects.base import ObjectDetection, ObjectSegmenter, finish_mask

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError, NotAvailableError, missing_file_reason
-from handover.types import Box, Mask
+from core.errors import InputError, NotAvailableError, missing_file_reason
+from core.types import Box, Mask
 from perception.config import ObjectConfig
 from perception.hands.base import WRIST, HandDetection
 from perception.objects.base import ObjectDetection, ObjectSegmenter, finish_mask, search_region

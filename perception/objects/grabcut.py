@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mask
+from core.types import Mask
 from perception.config import ObjectConfig
 from perception.hands.base import TIPS, WRIST, HandDetection
 from perception.hands.mask import palm_length_px

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import NotAvailableError
+from core.errors import NotAvailableError
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, Mat4
+from core.types import CameraCalibration, Mat4
 from perception.triangulation import project_base_points
 
 HALF_X_M = 0.065  # across the open fingers (85 mm stroke + pads)

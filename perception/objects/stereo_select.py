@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration
+from core.types import CameraCalibration
 from perception.config import ObjectConfig
 from perception.objects.cues import Candidate
 from perception.triangulation import project_base_points, triangulate_points

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, Mask, Mat4, Observation, Reconstruction, StereoFrame
+from core.types import CameraCalibration, Mask, Mat4, Observation, Reconstruction, StereoFrame
 from perception.geometry_utils import is_rigid
 
 logger = logging.getLogger(__name__)

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mat4, Observation, Points, StereoFrame, invert, transform_points
+from core.types import Mat4, Observation, Points, StereoFrame, invert, transform_points
 from perception.config import ReconstructionConfig
 from perception.reconstruction.base import ReconstructionResult, Reconstructor, ViewInput, views_and_wrist
 from perception.reconstruction.postprocess import finish

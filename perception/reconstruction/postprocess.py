@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mat4, Points, Reconstruction
+from core.types import Mat4, Points, Reconstruction
 from perception.geometry_utils import T_cam_frame, pixel_indices, project_points
 from perception.reconstruction.base import ReconstructionResult, ViewInput
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 
-from handover.types import Mat4, Reconstruction
+from core.types import Mat4, Reconstruction
 from perception.config import ReconstructionConfig
 from perception.reconstruction.base import ReconstructionResult
 

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import Mat4, Observation, Points, StereoFrame, invert
+from core.types import Mat4, Observation, Points, StereoFrame, invert
 from perception.config import ReconstructionConfig
 from perception.geometry_utils import MIN_DEPTH_M, T_cam_frame, lookup_mask, pixel_indices, project_points
 from perception.reconstruction.base import ReconstructionResult, Reconstructor, ViewInput, views_and_wrist

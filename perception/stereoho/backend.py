@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from handover.types import Observation, StereoFrame
+from core.types import Observation, StereoFrame
 from perception.config import ReconstructionConfig, StereoHOConfig
 from perception.reconstruction.base import (
     ReconstructionInputError,

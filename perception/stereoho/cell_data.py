@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.stereoho.model import ModelConfig
 
 logger = logging.getLogger(__name__)

@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from handover.errors import InputError, missing_file_reason
+from core.errors import InputError, missing_file_reason
 from perception.stereoho.model import ARCHITECTURE_KEYS, ModelConfig
 
 logger = logging.getLogger(__name__)

@@ -20,7 +20,7 @@ import os
 import sys
 from pathlib import Path
 
-from handover.errors import InputError, exit_code_for
+from core.errors import InputError, exit_code_for
 
 logger = logging.getLogger(__name__)
 

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.stereoho.model import ModelConfig
 
 logger = logging.getLogger(__name__)

@@ -46,8 +46,8 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from handover.errors import InputError
-from handover.types import CameraCalibration, Mat4, invert, transform_points
+from core.errors import InputError
+from core.types import CameraCalibration, Mat4, invert, transform_points
 from perception.hands.pose import wrist_frame_from_points
 from perception.stereoho.inference import prepare_view
 from perception.stereoho.meshes import mesh_tsdf, read_obj, sample_surface

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from handover.types import Observation, StereoFrame
+from core.types import Observation, StereoFrame
 from perception.config import GraspConfig, ReconstructionConfig
 from perception.grasps.antipodal import AntipodalPlanner
 from perception.stereoho.metrics import chamfer_cm2, resample

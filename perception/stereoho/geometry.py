@@ -1,6 +1,6 @@
 """Geometry shared by training and inference: the wrist-frame grids, the crops and the cell projection.
 
-Conventions (see ``handover.types``): the T-SDF and latent grids are cubes of side ``cube_m``
+Conventions (see ``core.types``): the T-SDF and latent grids are cubes of side ``cube_m``
 centred on the wrist origin, indexed ``[i, j, k] = [x, y, z]`` in C order, voxel centres at
 ``(i + 0.5) * cube_m / n - cube_m / 2``. Pixel centres are at integer coordinates (OpenCV).
 
@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, Mat4
+from core.types import CameraCalibration, Mat4
 from perception.geometry_utils import T_cam_frame, project_points
 
 # ImageNet statistics of the RGB channels (the backbone's pre-training).

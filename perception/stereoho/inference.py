@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from handover.errors import InputError
-from handover.types import CameraCalibration, Mat4
+from core.errors import InputError
+from core.types import CameraCalibration, Mat4
 from perception.stereoho.checkpoint import CheckpointError, config_mismatch, load_state, read_checkpoint
 from perception.stereoho.geometry import Crop, cell_geometry, crop_box, grid_points, make_crop
 from perception.stereoho.model import PARTS, ModelConfig, StereoHO, sample_tsdf

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.stereoho.geometry import grid_points
 
 

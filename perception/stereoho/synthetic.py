@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from handover.types import CameraCalibration, CameraFrame, Mat4, Observation, StereoFrame, ViewObservation
+from core.types import CameraCalibration, CameraFrame, Mat4, Observation, StereoFrame, ViewObservation
 from perception.stereoho.geometry import grid_points
 from perception.stereoho.inference import prepare_view
 from perception.stereoho.model import ModelConfig

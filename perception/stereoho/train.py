@@ -29,7 +29,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from torch import nn
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.stereoho.checkpoint import CheckpointError, config_mismatch, load_state, read_checkpoint, save_checkpoint
 from perception.stereoho.data import SampleDataset, collate
 from perception.stereoho.inference import Predictor, autocast_context, load_model

@@ -32,7 +32,7 @@ import yaml
 
 from calibration.cli import main
 from calibration.result import load_result
-from handover.geometry import rotation_angle
+from core.geometry import rotation_angle
 from tests.calibration.synthetic import Dataset, eye_in_hand, eye_to_hand, eye_to_hand_side, write_dataset
 
 LAYOUTS: dict[str, tuple[str, Callable[..., Dataset]]] = {

@@ -6,7 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.dataset import Intrinsics
-from handover.types import Mat4, invert
+from core.types import Mat4, invert
 from tests.calibration.synthetic import BOARD, HEIGHT, K_D435, WIDTH, render
 
 

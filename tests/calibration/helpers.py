@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from calibration.cli import main
-from handover.geometry import rotation_angle
+from core.geometry import rotation_angle
 
 
 def solve(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:

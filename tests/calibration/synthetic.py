@@ -27,8 +27,8 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from calibration.board import BoardSpec, board_image
-from handover.geometry import vector_from_pose
-from handover.types import invert
+from core.geometry import vector_from_pose
+from core.types import invert
 
 SUPERSAMPLE = 3
 PX_PER_SQUARE = 120
@@ -174,7 +174,7 @@ def _side_camera(board_centre: NDArray, distance_m: float, elevation_deg: float,
     it from the +x/+y quadrant at the azimuth where ``T_base_cam`` turns by ``rotation_deg``."""
     from scipy.optimize import brentq
 
-    from handover.geometry import rotation_angle
+    from core.geometry import rotation_angle
 
     e = np.deg2rad(elevation_deg)
 

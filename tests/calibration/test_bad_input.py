@@ -145,7 +145,7 @@ def test_realsense_not_connected_is_a_hardware_error(tmp_path: Path, capsys: pyt
 
 def test_unreachable_robot_is_a_hardware_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from calibration.robot import RtdeRobot
-    from control.errors import HardwareError
+    from core.errors import HardwareError
 
     pytest.importorskip("rtde_receive")
     with pytest.raises(HardwareError, match="192.0.2.1"):

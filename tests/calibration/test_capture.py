@@ -14,10 +14,10 @@ from calibration.config import CalibrationConfig
 from calibration.poses import MIN_POSES, ReachChecker, generate_poses, in_workspace
 from calibration.result import load_result
 from control.config import WorkspaceBox
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.kinematics import fk
-from handover.geometry import rotation_angle
-from handover.types import invert
+from core.geometry import rotation_angle
+from core.types import invert
 from tests.calibration.fakes import FakeCamera, FakeRobot
 from tests.calibration.helpers import error_mm_deg, one_sentence
 from tests.calibration.synthetic import BOARD, Dataset, look_at

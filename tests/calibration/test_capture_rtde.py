@@ -13,9 +13,9 @@ import pytest
 
 from calibration.cli import main
 from calibration.robot import RtdeRobot
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.kinematics import ik_all, ik_nearest
-from handover.geometry import pose_from_vector, vector_from_pose
+from core.geometry import pose_from_vector, vector_from_pose
 from tests.calibration.fakes import FakeCamera
 from tests.calibration.helpers import one_sentence
 from tests.calibration.synthetic import Dataset

@@ -13,7 +13,7 @@ from calibration.dataset import load_folder
 from calibration.pipeline import detect_folder, raw_opencv_tsai, solve_detections
 from calibration.result import load_result
 from calibration.solver import METHODS, opencv_inputs, raw_opencv, solve_handeye
-from handover.geometry import rotation_angle
+from core.geometry import rotation_angle
 from perception.cameras.calibration_file import load_calibration
 from tests.calibration.helpers import copy_folder, error_mm_deg, solve
 from tests.calibration.synthetic import Dataset, eye_in_hand, eye_to_hand, write_dataset

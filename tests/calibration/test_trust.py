@@ -22,8 +22,8 @@ from calibration.dataset import load_folder
 from calibration.pipeline import detect_folder, solve_detections
 from calibration.result import load_result
 from calibration.solver import opencv_inputs, refine
-from handover.geometry import rotation_angle
-from handover.types import invert
+from core.geometry import rotation_angle
+from core.types import invert
 from tests.calibration.helpers import error_mm_deg, solve
 from tests.calibration.synthetic import Dataset, eye_to_hand_side, write_dataset
 

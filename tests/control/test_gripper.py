@@ -8,7 +8,7 @@ import time
 import pytest
 
 from control.config import GripperConfig
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.factory import make_gripper
 from control.gripper.sim import SimGripper
 from control.gripper.stroke import pos_from_width, width_from_pos

@@ -24,7 +24,7 @@ import pytest
 
 from control.backends.ur_rtde import URRtdeBackend
 from control.config import RobotConfig
-from control.errors import HardwareError
+from core.errors import HardwareError
 from tests.control.fake_rtde import REAL_CONTROL, REAL_RECEIVE, FakeControl, FakeReceive, FakeRobot
 from tests.control.rtde_signatures import check_call, overloads, public_methods
 

@@ -11,7 +11,7 @@ import pytest
 
 from control.config import ControlConfig, RobotConfig, SafetyConfig
 from control.backends.ur_rtde import URRtdeBackend
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.factory import make_arm
 from control.interface import SafetyStatus
 from control.servo import ServoArm

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from handover.types import invert, transform_points
+from core.types import invert, transform_points
 from perception.config import GraspConfig, ReconstructionConfig
 from perception.grasps import AntipodalPlanner, points_in_box
 from perception.reconstruction import make_reconstructor

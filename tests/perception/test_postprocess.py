@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from handover.types import Reconstruction
+from core.types import Reconstruction
 from perception.config import ReconstructionConfig
 from perception.geometry_utils import T_cam_frame, project_points
 from perception.reconstruction import (

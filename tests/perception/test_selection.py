@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handover.geometry import pose_distance
-from handover.types import GraspSet
+from core.geometry import pose_distance
+from core.types import GraspSet
 from perception.config import GraspConfig
 from perception.grasps import FLIP_Z, GraspSelector, grasps_in_base
 from tests.perception.synthetic import pose

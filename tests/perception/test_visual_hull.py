@@ -12,7 +12,7 @@ from perception.config import ReconstructionConfig
 from perception.geometry_utils import T_cam_frame, pixel_indices, project_points
 from perception.reconstruction import gather_views, make_reconstructor
 from perception.reconstruction.visual_hull import HullOccupancy, VisualHullReconstructor, VoxelGrid, carve
-from handover.types import transform_points
+from core.types import transform_points
 from tests.perception.synthetic import Scene, camera, make_scene, surface_points_wrist
 
 # Measured two-view over-estimation (hull volume / true volume) with the default scene, 1 cm voxels:

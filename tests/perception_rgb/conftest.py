@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from handover.types import CameraCalibration
+from core.types import CameraCalibration
 
 TARGET = np.array([0.6, 0.0, 0.35])
 

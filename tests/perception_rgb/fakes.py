@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from handover.types import CameraCalibration, CameraFrame
+from core.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera, EndOfStream
 from perception.cameras.realsense import RawFrames
 from perception.hands.base import HandDetection, HandDetector, box_from_landmarks

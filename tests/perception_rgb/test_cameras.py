@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import yaml
 
-from control.errors import HardwareError
-from handover.errors import InputError
+from core.errors import HardwareError
+from core.errors import InputError
 from perception.cameras.base import EndOfStream
 from perception.cameras.factory import make_cameras
 from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamera
@@ -146,7 +146,7 @@ def test_folder_recording_roundtrip(tmp_path, small_stereo, fmt):
 
 def test_paced_playback_follows_the_recorded_rate(tmp_path, small_stereo):
     w = RecordingWriter(tmp_path, small_stereo[:1], 50.0, fmt="png")
-    from handover.types import StereoFrame
+    from core.types import StereoFrame
 
     for i, img in enumerate(images(5, 160, 120)):
         f = ArrayCamera(small_stereo[0], [img], fps=50.0).read(1.0)

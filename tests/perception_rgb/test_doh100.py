@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from handover.errors import InputError, NotAvailableError
+from core.errors import InputError, NotAvailableError
 from perception.config import HandConfig, ObjectConfig
 from perception.hands.base import HandDetection, box_from_landmarks
 from perception.hands.mask import hand_silhouette

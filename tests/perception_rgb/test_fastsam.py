@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.config import HandConfig, ObjectConfig
 from perception.hands.base import HandDetection, box_from_landmarks
 from perception.hands.mask import hand_silhouette

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handover.errors import InputError, NotAvailableError
-from handover.types import CameraFrame, StereoFrame
+from core.errors import InputError, NotAvailableError
+from core.types import CameraFrame, StereoFrame
 from perception.config import HandConfig, ObjectConfig, PerceptionConfig
 from perception.hands.base import box_from_landmarks
 from perception.hands.mask import hand_silhouette

@@ -31,7 +31,7 @@ def test_observation_log_lines(tmp_path, stereo):
     assert rec["valid"] is True and len(rec["object_centroid_base"]) == 3 and len(rec["reprojection_px"]) == 2
     v = rec["views"][0]
     assert set(v) == {"name", "hand", "hand_box", "object_box", "wrist_base", "wrist_disagreement_m"} and len(v["hand_box"]) == 4
-    from handover.types import Observation, ViewObservation
+    from core.types import Observation, ViewObservation
 
     empty = Observation(3, 1.0, (ViewObservation("left"),))
     rec = ObservationLog(tmp_path / "b.jsonl").write(empty)

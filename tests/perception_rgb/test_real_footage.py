@@ -100,7 +100,7 @@ def test_record_background_plate_and_the_observer_uses_it(tmp_path, capsys):
     calib = load_recording(DATA / "lode_bottle").cameras[0].calibration
     assert load_plate(plate, calib, "cameras.views[0].background").shape == (720, 1280, 3)
     obs_ = RGBObserver(PerceptionConfig(), [CameraConfig(name="left", background=str(DATA / "choc_handheld" / "cam" / "000000.png"))])
-    from handover.errors import InputError
+    from core.errors import InputError
 
     with pytest.raises(InputError, match=r"cameras.views\[0\].background: .* is 640x480 but camera left is 1280x720"):
         obs_._plate(calib)

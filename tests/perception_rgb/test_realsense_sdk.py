@@ -200,7 +200,7 @@ def test_live_pipeline_reconnects_after_the_stream_drops(live_file: dict, small_
 
 
 def test_live_pipeline_gives_up_when_the_device_stays_away(live_file: dict, small_stereo) -> None:
-    from control.errors import HardwareError
+    from core.errors import HardwareError
 
     live_file["back_after"] = 10**6
     cam = RealSenseCamera(small_stereo[0], "LIVE0001", fps=30.0, reconnect_attempts=2, reconnect_wait_s=0.02)

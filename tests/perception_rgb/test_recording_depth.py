@@ -13,8 +13,8 @@ import pytest
 
 from handover.config import HandoverConfig
 from handover.dryrun import dry_run_config
-from handover.errors import InputError
-from handover.types import CameraCalibration, CameraFrame, Observation, StereoFrame, ViewObservation
+from core.errors import InputError
+from core.types import CameraCalibration, CameraFrame, Observation, StereoFrame, ViewObservation
 from perception.cameras.base import EndOfStream
 from perception.cameras.factory import make_cameras
 from perception.cameras.recording import RecordingWriter, make_recording_cameras, recording_entry, write_recording_yaml

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from handover.types import CameraFrame
+from core.types import CameraFrame
 from perception.cameras.sync import BUFFER_FRAMES, StereoSync
 from tests.perception_rgb.conftest import make_calib
 

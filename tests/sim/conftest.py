@@ -8,7 +8,7 @@ import pytest
 from sim.world import World  # noqa: I001  (first: sets MUJOCO_GL)
 
 from control.kinematics import ik_all
-from handover.types import Mat4
+from core.types import Mat4
 from sim.cell import default_calibration
 from sim.config import SimConfig
 from sim.scripted import side_grasp

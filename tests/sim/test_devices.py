@@ -14,8 +14,8 @@ import mujoco
 from control.config import GripperConfig
 from control.kinematics import fk
 from handover.config import HandoverConfig
-from handover.geometry import translate_along_z
-from handover.types import StereoFrame
+from core.geometry import translate_along_z
+from core.types import StereoFrame
 from sim.build import build_sim_cell
 from sim.observer import GroundTruthObserver
 from sim.scene import SimScene

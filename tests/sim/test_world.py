@@ -7,7 +7,7 @@ import pytest
 from pydantic import ValidationError
 
 from control.kinematics import fk
-from handover.geometry import translate_along_z
+from core.geometry import translate_along_z
 from sim.config import OBJECT_NAMES, SimConfig
 from sim.objects import GRIPPER_STROKE_M, OBJECTS
 from sim.scripted import side_grasp

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from handover.errors import InputError
-from handover.types import Reconstruction
+from core.errors import InputError
+from core.types import Reconstruction
 from perception.geometry_utils import T_cam_frame, pixel_indices, project_points
 from perception.reconstruction import make_reconstructor
 from perception.reconstruction import postprocess

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from handover.errors import InputError
+from core.errors import InputError
 from perception.reconstruction import make_reconstructor
 from perception.stereoho.checkpoint import FORMAT_VERSION, CheckpointError, read_checkpoint, save_checkpoint
 from perception.stereoho.geometry import GEOM_CHANNELS

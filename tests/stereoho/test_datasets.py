@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from handover.errors import InputError
-from handover.types import invert, transform_points
+from core.errors import InputError
+from core.types import invert, transform_points
 from perception.stereoho.data import parse_spec
 from perception.stereoho.datasets import BLENDER_TO_OPENCV, DexYCBDataset, ObManDataset
 from perception.stereoho.meshes import close_holes, mesh_tsdf, read_obj

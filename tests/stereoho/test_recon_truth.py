@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from handover.types import Reconstruction
+from core.types import Reconstruction
 from perception.config import ReconstructionConfig
 from perception.reconstruction import make_reconstructor
 from perception.reconstruction.base import ReconstructionResult, Reconstructor

@@ -2,7 +2,7 @@
 
 Poses are 4x4 float64 homogeneous transforms named ``T_<to>_<from>``: ``T_base_cam`` maps points
 in the camera frame to the robot base frame. All units are SI (m, rad, s). Timestamps ``t_s`` are
-seconds on the process's monotonic clock (``handover.clock``) unless a name says otherwise.
+seconds on the process's monotonic clock (``time.monotonic``) unless a name says otherwise.
 """
 
 from __future__ import annotations

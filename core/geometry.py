@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from handover.types import Mat4
+from core.types import Mat4
 
 
 def pose_from_vector(p: Sequence[float] | NDArray[np.float64]) -> Mat4:

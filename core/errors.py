@@ -1,12 +1,14 @@
-"""Expected failures and their exit codes. Each carries one sentence for the operator."""
+"""Every error that reaches the operator, and its exit code. Each carries one sentence for the operator.
+
+The error classes that more than one package raises or catches live here, on the ground floor, so
+that raising ``InputError`` loads nothing but this module (errors private to one package, such as
+``perception.cameras.base.EndOfStream`` or ``calibration.solver.SolveError``, stay with it).
+"""
 
 from __future__ import annotations
 
 import enum
 from pathlib import Path
-
-from control.errors import HardwareError
-from handover.config import ConfigError
 
 
 class ExitCode(enum.IntEnum):
@@ -16,12 +18,23 @@ class ExitCode(enum.IntEnum):
     HARDWARE = 3  # a device is unreachable, faulted or stopped
 
 
+class ConfigError(ValueError):
+    """A config file or override is unusable. The message is one sentence for the operator (exit code 2)."""
+
+
 class InputError(ValueError):
     """A file, recording or argument is unusable (exit code 2)."""
 
 
 class NotAvailableError(InputError):
     """A capability that a later release brings; says so plainly (exit code 2)."""
+
+
+class HardwareError(RuntimeError):
+    """A device is unreachable, faulted or stopped. The message is one sentence with the fix.
+
+    The CLI turns it into exit code 3 without a traceback.
+    """
 
 
 def missing_file_reason(path: str | Path) -> str | None:
