@@ -34,7 +34,7 @@ from perception.config import HandConfig, ObjectConfig  # noqa: E402
 def _frame() -> tuple[np.ndarray, object, np.ndarray]:
     from perception.hands.base import HandDetection, box_from_landmarks
     from perception.hands.mask import hand_silhouette
-    from tests.perception_rgb.synthetic_hand import scene
+    from benchmarks.synthetic_hand import scene
 
     img, lm = scene(1280, 720, palm_px=45, wrist=(640.0, 520.0))
     hand = HandDetection(lm, None, "right", 0.9, box_from_landmarks(lm, 1280, 720))
@@ -43,7 +43,7 @@ def _frame() -> tuple[np.ndarray, object, np.ndarray]:
 
 def bench_doh100(tmp: Path, args: argparse.Namespace) -> list[float]:
     from perception.objects.doh100 import Doh100Detector, require_torchvision
-    from tests.perception_rgb.test_doh100 import authors_state_dict, save_checkpoint
+    from benchmarks.random_weights import authors_state_dict, save_checkpoint
 
     require_torchvision()
     path = tmp / "faster_rcnn_1_8_132028.pth"
@@ -62,7 +62,7 @@ def bench_doh100(tmp: Path, args: argparse.Namespace) -> list[float]:
 
 def bench_fastsam(tmp: Path, args: argparse.Namespace) -> list[float]:
     from perception.objects.fastsam import FastSAMObjects, require_ultralytics
-    from tests.perception_rgb.test_fastsam import save_random_model
+    from benchmarks.random_weights import save_random_model
 
     os.environ.setdefault("YOLO_CONFIG_DIR", str(tmp / "ultralytics"))
     ultralytics = require_ultralytics()

@@ -13,7 +13,7 @@ from perception.cameras.recording import record
 from perception.config import CameraConfig, CamerasConfig
 from tests.perception_rgb.conftest import make_calib
 from tests.perception_rgb.fakes import ArrayCamera
-from tests.perception_rgb.synthetic_hand import scene
+from benchmarks.synthetic_hand import scene
 
 ROOT = Path(__file__).resolve().parent.parent
 FRAMES = 12

@@ -46,7 +46,8 @@ def test_missing_or_bad_weights_name_the_key(tmp_path):
 
 
 def test_a_loadable_100doh_checkpoint_passes(tmp_path):
-    from tests.perception_rgb.test_doh100 import _torchvision_or_skip, authors_state_dict, save_checkpoint
+    from benchmarks.random_weights import authors_state_dict, save_checkpoint
+    from tests.perception_rgb.test_doh100 import _torchvision_or_skip
 
     _torchvision_or_skip()
     path = tmp_path / "faster_rcnn_1_8_132028.pth"

@@ -11,7 +11,7 @@ from perception.hands.mask import hand_silhouette
 from perception.objects.cues import Candidate, CueObjects, ViewCues
 from perception.objects.stereo_select import choose_pair
 from perception.triangulation import project_base_points
-from tests.perception_rgb.synthetic_hand import draw_hand
+from benchmarks.synthetic_hand import draw_hand
 
 
 def _hand_with_cup_beside(seed: int = 0):

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 import torch
 
+from benchmarks.random_weights import authors_state_dict, save_checkpoint
+from benchmarks.synthetic_hand import scene
 from core.errors import InputError, NotAvailableError
 from perception.config import HandConfig, ObjectConfig
 from perception.hands.base import HandDetection, box_from_landmarks
 from perception.hands.mask import hand_silhouette
-from tests.perception_rgb.synthetic_hand import scene
 
 
 def _torchvision_or_skip() -> None:
@@ -27,43 +28,6 @@ def _torchvision_or_skip() -> None:
     except Exception as exc:  # ImportError, or "operator torchvision::nms does not exist" (a torch mismatch)
         pytest.skip(f"torchvision's detection ops cannot be imported beside this torch ({exc}); "
                     f"install the detectors as the README's 'Object backends' says")
-
-
-HEADS = {  # the reference's head layers and their weight shapes (biases: the first dimension)
-    "RCNN_rpn.RPN_Conv": (512, 1024, 3, 3),
-    "RCNN_rpn.RPN_cls_score": (24, 512, 1, 1),  # 12 anchors x (bg, fg)
-    "RCNN_rpn.RPN_bbox_pred": (48, 512, 1, 1),
-    "RCNN_cls_score": (3, 2048),  # background, targetobject, hand
-    "RCNN_bbox_pred": (12, 2048),  # per-class deltas
-    "extension_layer.hand_contact_state_layer.0": (32, 2048),
-    "extension_layer.hand_contact_state_layer.3": (5, 32),
-    "extension_layer.hand_dydx_layer": (3, 2048),
-    "extension_layer.hand_lr_layer": (1, 2048),
-}
-
-
-def authors_state_dict(seed: int = 0, portable_bias: float = 0.0) -> dict[str, torch.Tensor]:
-    from torchvision.models import resnet101
-
-    torch.manual_seed(seed)
-    prefix = {"conv1": "RCNN_base.0", "bn1": "RCNN_base.1", "layer1": "RCNN_base.4", "layer2": "RCNN_base.5",
-              "layer3": "RCNN_base.6", "layer4": "RCNN_top.0"}
-    out = {}
-    for k, v in resnet101(weights=None).state_dict().items():
-        head, rest = k.split(".", 1)
-        if head != "fc":
-            out[f"{prefix[head]}.{rest}"] = v.clone()
-    for name, shape in HEADS.items():
-        out[name + ".weight"] = torch.randn(shape) * 0.01
-        out[name + ".bias"] = torch.zeros(shape[0])
-    out["extension_layer.hand_contact_state_layer.3.bias"][3] = portable_bias  # 3: "portable object"
-    return out
-
-
-def save_checkpoint(path, state, pooling_mode: str = "align") -> None:
-    # What the authors' trainval_net.py saves.
-    torch.save({"session": 1, "epoch": 8, "model": state, "pooling_mode": pooling_mode, "class_agnostic": False,
-                "optimizer": {"state": {}, "param_groups": [{"lr": 0.001, "momentum": 0.9, "params": [0, 1]}]}}, path)
 
 
 def small_cfg(weights: str, **kw) -> ObjectConfig:

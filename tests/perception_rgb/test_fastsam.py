@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks.random_weights import save_random_model
+from benchmarks.synthetic_hand import scene
 from core.errors import InputError
 from perception.config import HandConfig, ObjectConfig
 from perception.hands.base import HandDetection, box_from_landmarks
 from perception.hands.mask import hand_silhouette
 from perception.objects.base import search_region
-from tests.perception_rgb.synthetic_hand import scene
 
 
 def _ultralytics_or_skip(config_dir: Path):
@@ -26,21 +27,6 @@ def _ultralytics_or_skip(config_dir: Path):
     except Exception as exc:  # not installed, or torchvision not matching torch
         pytest.skip(f"ultralytics cannot be imported ({exc}); install the detectors as the README's 'Object backends' says")
     return ultralytics
-
-
-def save_random_model(ultralytics, path: Path, task: str = "segment", seed: int = 0, scale: str = "n") -> None:
-    """A randomly initialised YOLOv8 (FastSAM-s is the "s" scale of -seg, FastSAM-x the "x") saved by
-    ultralytics' own ``Model.save``."""
-    import torch
-    import yaml
-
-    name = {"segment": "yolov8-seg.yaml", "detect": "yolov8.yaml"}[task]
-    cfg = yaml.safe_load((Path(ultralytics.__file__).parent / "cfg" / "models" / "v8" / name).read_text())
-    cfg["nc"] = 1  # FastSAM has one class: "object"
-    spec = path.parent / name.replace("yolov8", f"yolov8{scale}")  # ultralytics reads the scale from the name
-    spec.write_text(yaml.safe_dump(cfg))
-    torch.manual_seed(seed)
-    ultralytics.YOLO(str(spec), task=task).save(str(path))
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +93,8 @@ def test_doh100_boxes_with_fastsam_masks_the_papers_pipeline(fastsam_file, tmp_p
     pytest.importorskip("torchvision.ops")
     from perception.objects import make_object_segmenter
     from perception.objects.fastsam import FastSAMObjects
-    from tests.perception_rgb.test_doh100 import authors_state_dict, save_checkpoint, small_cfg
+    from benchmarks.random_weights import authors_state_dict, save_checkpoint
+    from tests.perception_rgb.test_doh100 import small_cfg
 
     ckpt = tmp_path / "faster_rcnn_1_8_132028.pth"
     save_checkpoint(ckpt, authors_state_dict(portable_bias=20.0))

@@ -14,7 +14,7 @@ from perception.hands.pose import refine_wrist_by_triangulation, wrist_frame_fro
 from perception.rgb import RGBObserver
 from perception.triangulation import project_base_points
 from tests.perception_rgb.fakes import TruthHands
-from tests.perception_rgb.synthetic_hand import CANONICAL, draw_hand
+from benchmarks.synthetic_hand import CANONICAL, draw_hand
 
 # A metric hand model (m) in its own frame: the canonical landmarks with some depth.
 PALM_M = 0.09

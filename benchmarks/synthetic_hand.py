@@ -1,4 +1,7 @@
-"""A drawn open hand (skin-coloured palm and fingers with shading) for detector smoke tests."""
+"""A drawn open hand (skin-coloured palm and fingers with shading) for detector smoke tests and benchmarks.
+
+Shared by tests/ and benchmarks/ (a benchmark must not import tests); library code never imports this.
+"""
 
 from __future__ import annotations
 
