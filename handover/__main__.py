@@ -1,5 +1,5 @@
 """``python -m handover``: the same as the ``handover`` console script."""
 
-from handover.interrupts import main
+from handover.entry import main
 
 raise SystemExit(main())

@@ -16,23 +16,22 @@ import logging
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from core.errors import HardwareError
-from control.interface import Arm, Gripper
+from handover.cell import Cell
 from handover.config import HandoverConfig
 from core.errors import ExitCode, InputError, NotAvailableError, exit_code_for
 from handover.fsm import HandoverTask, TrialOutcome
 from core.latest import Latest
 from handover.records import RunRecords, TrialRecord
-from core.scene import Scene, TrialMetrics, TrialSetup
+from core.scene import TrialMetrics, TrialSetup
 from handover.scores import score_trial
 from core.types import CameraFrame, HandoverTarget, StereoFrame
-from perception.cameras.base import Camera
 from perception.cameras.sync import StereoSync
 from perception.cameras.sync_health import SyncMonitor
 from perception.cameras.thread import CameraThread
@@ -58,27 +57,16 @@ def camera_reason(name: str, error: BaseException | str) -> str:
     return text if text.startswith(f"camera {name}") else f"camera {name}: {text}"
 
 
-@dataclass
-class Cell:
-    """The devices of one run, built from config, not yet started."""
-
-    arm: Arm
-    gripper: Gripper
-    cameras: list[Camera]
-    perceiver: Perceiver
-    scene: Scene | None = None  # the scripted or simulated scene; a real cell has none
-    extra: dict[str, Any] = field(default_factory=dict)
-
-
 def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
     """Build (not start) every device. Raises ConfigError/InputError/NotAvailableError/HardwareError."""
     from control.factory import make_arm, make_gripper
+    import sim.cameras  # noqa: F401  (registers the simulator's camera types)
     from perception.cameras.factory import make_cameras
 
     if cfg.cameras.type == "sim" or cfg.perception.type == "sim":
         if cfg.cameras.type != "sim" or cfg.perception.type != "sim":
             raise NotAvailableError("the MuJoCo cell needs cameras.type sim and perception.type sim together")
-        from handover.simrun import build_mujoco_cell
+        from handover.cell import build_mujoco_cell
 
         cell, stop_world = build_mujoco_cell(cfg, None, seed=cfg.run.seed, clock=clock)
         cell.extra["on_close"] = stop_world
@@ -102,7 +90,7 @@ def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
 
         perceiver = ScriptedPerceiver(scene, cfg.task, gripper)
     else:
-        from handover.simrun import reachable_check
+        from handover.reach import reachable_check
         from perception.chain import ChainPerceiver
         from perception.rgb import RGBObserver
 

@@ -179,7 +179,8 @@ def _run_folder(args: argparse.Namespace, cfg: HandoverConfig) -> Path:
 
 
 def cmd_sim(args: argparse.Namespace) -> ExitCode:
-    from handover.simrun import TrialSpec, run_trials, validate_object
+    from handover.cell import TrialSpec
+    from handover.simrun import run_trials, validate_object
 
     cfg = _load(args)
     validate_object(args.object)
@@ -276,6 +277,8 @@ def _print_summary(out_dir: Path) -> None:
 
 
 def cmd_record(args: argparse.Namespace) -> ExitCode:
+    import sim.cameras  # noqa: F401  (registers the simulator's camera types)
+    from perception.cameras.factory import make_cameras
     from perception.cameras.recorder import record
 
     cfg = _load(args)
@@ -290,7 +293,7 @@ def cmd_record(args: argparse.Namespace) -> ExitCode:
         return ExitCode.OK
     if args.seconds is not None and args.seconds <= 0:
         raise InputError(f"--seconds {args.seconds}: must be positive")
-    summary = record(cfg, Path(args.out), seconds=args.seconds)
+    summary = record(cfg, Path(args.out), seconds=args.seconds, cameras=make_cameras(cfg.cameras))
     print(f"recorded {summary.frames} stereo frames in {summary.seconds:.1f} s to {summary.out_dir} "
           f"({summary.unmatched} unmatched frames; stopped by {summary.stopped_by})")
     return ExitCode.OK

@@ -48,11 +48,3 @@ def deliver() -> None:
         reason, _pending = _pending, None
     if reason is not None:
         raise Interrupted(reason)
-
-
-def main() -> int:
-    """The ``handover`` console script and ``python -m handover``: handlers first, then the CLI."""
-    install()
-    from handover.cli import main as cli_main
-
-    return cli_main()

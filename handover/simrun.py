@@ -14,35 +14,22 @@ import logging
 import math
 import os
 import statistics
-import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.cell import TrialSpec, build_mujoco_cell
 from handover.config import HandoverConfig
 from core.errors import HardwareError
 from core.errors import ExitCode, InputError
 from handover.records import RunRecords
-from core.types import Mat4
 
 log = logging.getLogger(__name__)
 
 CONTAINERS = ("small_white_cup", "red_cup", "beer_cup", "wine_glass")
 HOUSEHOLD = ("tea_box", "cracker_box", "screwdriver", "bottle")
 BENCH_STYLES = ("hold", "sway")
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    """One configuration of the protocol. ``location`` is 1-based as on the command line; None
-    lets the seed choose."""
-
-    object: str
-    filled: bool
-    location: int | None
-    style: str
 
 
 def protocol(objects: tuple[str, ...] = CONTAINERS + HOUSEHOLD, styles: tuple[str, ...] = BENCH_STYLES,
@@ -54,35 +41,6 @@ def protocol(objects: tuple[str, ...] = CONTAINERS + HOUSEHOLD, styles: tuple[st
         for filled, loc, style in itertools.product(fillings, locations, styles):
             specs.append(TrialSpec(obj, filled, loc, style))
     return specs
-
-
-def reachable_check(cfg: HandoverConfig) -> Callable[[Mat4], bool]:
-    """An IK check for the grasp selector: a pose the arm has any solution for."""
-    from control.kinematics import ik_all
-
-    model, tcp = cfg.robot.model, cfg.robot.tcp_offset_m
-    return lambda T: len(ik_all(T, model, tcp)) > 0
-
-
-def build_mujoco_cell(cfg: HandoverConfig, spec: TrialSpec | None, *, seed: int,
-                      clock: Callable[[], float] = time.monotonic) -> tuple[Cell, Callable[[], None]]:
-    """The runtime's ``Cell`` for the MuJoCo world, and the function that stops the world."""
-    from perception.chain import ChainPerceiver
-    from sim.build import build_sim_cell
-
-    kw = {}
-    if spec is not None:
-        kw = dict(object_name=spec.object, filled=spec.filled,
-                  location=None if spec.location is None else spec.location - 1, style=spec.style)
-    sc = build_sim_cell(cfg, seed=seed, clock=clock, **kw)
-    perceiver = ChainPerceiver.from_config(cfg, sc.observer, reachable=reachable_check(cfg))
-    from sim.recon_truth import ReconstructionScorer
-
-    # Every reconstruction is also scored against the world's truth; the trial records its p50.
-    perceiver.reconstructor = sc.scene.reconstruction_scorer = ReconstructionScorer(perceiver.reconstructor, sc.world.spec)
-    cell = Cell(arm=sc.arm, gripper=sc.gripper, cameras=list(sc.cameras), perceiver=perceiver, scene=sc.scene)
-    cell.extra["sim"] = sc  # type: ignore[attr-defined]
-    return cell, sc.close
 
 
 def _sim_cfg(cfg: HandoverConfig) -> HandoverConfig:

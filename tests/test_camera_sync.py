@@ -13,12 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.cell import Cell
 from handover.config import load_config
 from core.errors import ExitCode
 from core.geometry import pose_from_vector
 from handover.records import RunRecords
 from core.types import CameraFrame
+import sim.cameras  # noqa: F401  (registers cameras.type scripted, as handover does)
 from perception.cameras.factory import make_cameras
 from perception.cameras.sync import StereoSync
 from perception.cameras.sync_health import SyncMonitor

@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.cell import Cell
 from handover.config import load_config
 from core.errors import ExitCode, InputError
 from core.geometry import pose_from_vector

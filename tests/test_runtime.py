@@ -14,11 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.cell import Cell
 from handover.config import HandoverConfig, ScriptedConfig, TaskConfig, load_config
 from core.errors import ExitCode
 from core.geometry import pose_from_vector
 from handover.records import RunRecords
+import sim.cameras  # noqa: F401  (registers cameras.type scripted, as handover does)
 from perception.cameras.factory import make_cameras
 from sim.scripted import ScriptedPerceiver, ScriptedPerson
 from tests.fakes import FakeArm, FakeGripper

@@ -10,7 +10,8 @@ import pytest
 from handover.config import load_config
 from core.errors import ExitCode
 from handover.records import RunRecords
-from handover.simrun import TrialSpec, run_trials
+from handover.cell import TrialSpec
+from handover.simrun import run_trials
 
 pytestmark = pytest.mark.slow
 

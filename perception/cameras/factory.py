@@ -1,4 +1,9 @@
-"""Choose the camera backend by ``cameras.type``; hardware libraries are imported only when chosen."""
+"""Choose the camera backend by ``cameras.type``; hardware libraries are imported only when chosen.
+
+The real backends (``realsense``, ``recording``) are built here. Camera types of the packages above
+perception (the simulator's ``scripted``: ``sim.cameras``) register a builder with
+``register_camera_type`` when the application imports them, so perception never imports them.
+"""
 
 from __future__ import annotations
 
@@ -6,20 +11,19 @@ import time
 from collections.abc import Callable
 
 from core.errors import InputError, NotAvailableError
-from core.types import CameraCalibration
 from perception.cameras.base import Camera
 from perception.cameras.calibration_file import load_calibration
 from perception.cameras.recording import make_recording_cameras
 from perception.config import CameraConfig, CamerasConfig
 
+# ``build(cameras_config, clock)`` -> one camera per configured view.
+CameraBuilder = Callable[[CamerasConfig, Callable[[], float]], list[Camera]]
+_REGISTERED: dict[str, CameraBuilder] = {}
 
-def calibration_for(view: CameraConfig) -> CameraCalibration:
-    """The view's calibration file, or the simulated cell's built-in one when none is configured."""
-    if view.calibration:
-        return load_calibration(view.calibration, view.name)
-    from sim.cell import default_calibration
 
-    return default_calibration(view.name, view.width, view.height)
+def register_camera_type(type_name: str, build: CameraBuilder) -> None:
+    """Make ``cameras.type: <type_name>`` build its cameras with ``build`` (a later registration replaces it)."""
+    _REGISTERED[type_name] = build
 
 
 # Colour modes of the D435i's RGB sensor (width, height).
@@ -29,10 +33,9 @@ D435I_COLOR_MODES = {(1920, 1080), (1280, 720), (960, 540), (848, 480), (640, 48
 
 def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monotonic) -> list[Camera]:
     """One camera per configured view. Raises ``InputError`` for a bad calibration file or recording."""
-    if cfg.type == "scripted":
-        from sim.scripted import ScriptedCamera
-
-        return [ScriptedCamera(calibration_for(v), v.fps, clock=clock) for v in cfg.views]
+    build = _REGISTERED.get(cfg.type)
+    if build is not None:
+        return build(cfg, clock)
     if cfg.type == "realsense":
         return [make_realsense_camera(v, cfg, clock=clock) for v in cfg.views]
     if cfg.type == "recording":
@@ -41,6 +44,9 @@ def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monoto
         return make_recording_cameras(cfg.recording, [v.name for v in cfg.views], clock=clock,
                                       speed=cfg.playback_speed, strict=cfg.strict_recording,
                                       ordered=True)  # the camera threads read the views at once
+    if cfg.type == "scripted":
+        raise NotAvailableError("cameras.type scripted is the simulator's (sim.cameras) and is not loaded in this "
+                                "program; run it through handover, which loads it")
     raise NotAvailableError(
         f"cameras.type {cfg.type!r} is not available yet in this release (the simulator camera backend "
         f"comes with its issue); use cameras.type: scripted, realsense or recording"

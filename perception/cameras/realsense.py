@@ -293,6 +293,3 @@ def _safe_serials() -> list[str]:
     except Exception:
         return []
 
-
-# The recordings' camera lives beside this one (kept importable from here).
-from perception.cameras.realsense_playback import RealSensePlaybackCamera  # noqa: E402,F401

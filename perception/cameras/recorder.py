@@ -132,12 +132,12 @@ class RecordSummary:
     stopped_by: str = ""
 
 
-def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, cameras: list[Camera] | None = None, *,
+def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, *, cameras: list[Camera],
            stop: threading.Event | None = None, clock: Callable[[], float] = time.monotonic) -> RecordSummary:
-    """Record every configured camera, synchronised, with its calibration into a recording folder.
+    """Record ``cameras``, synchronised, with their calibrations into a recording folder.
 
-    ``cfg``: the ``HandoverConfig`` (or its ``CamerasConfig``); ``cameras`` overrides the ones it
-    would build. Runs for ``seconds`` (None: until ``stop`` is set or Ctrl-C), or until a recording
+    ``cfg``: the ``HandoverConfig`` (or its ``CamerasConfig``) the cameras were made from (the caller
+    builds them, ``perception.cameras.factory.make_cameras``, so this module needs no factory). Runs for ``seconds`` (None: until ``stop`` is set or Ctrl-C), or until a recording
     source ends. What was written is always closed and readable; a camera fault is re-raised as
     ``HardwareError`` after that.
     """
@@ -147,10 +147,6 @@ def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, cameras:
     cams_cfg = getattr(cfg, "cameras", cfg)
     if seconds is not None and seconds <= 0:
         raise InputError(f"--seconds {seconds}: must be positive")
-    if cameras is None:
-        from perception.cameras.factory import make_cameras
-
-        cameras = make_cameras(cams_cfg, clock=clock)
     fps = max(v.fps for v in cams_cfg.views) if getattr(cams_cfg, "views", None) else 30.0
     depth = any(getattr(v, "depth", False) for v in getattr(cams_cfg, "views", []))
     writer = RecordingWriter(out_dir, [c.calibration for c in cameras], fps,

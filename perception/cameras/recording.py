@@ -386,7 +386,7 @@ def make_recording_cameras(path: str | Path, names: Sequence[str] | None = None,
         elif rec.kind == "images":
             cams.append(ImageFolderCamera(rec, info.fps, timebase, strict=strict))
         else:
-            from perception.cameras.realsense import RealSensePlaybackCamera
+            from perception.cameras.realsense_playback import RealSensePlaybackCamera
 
             cams.append(RealSensePlaybackCamera(rec.calibration, rec.source, timebase=timebase))
     return cams

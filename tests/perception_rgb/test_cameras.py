@@ -15,7 +15,8 @@ from core.errors import HardwareError
 from core.errors import InputError
 from perception.cameras.base import EndOfStream
 from perception.cameras.factory import make_cameras
-from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamera
+from perception.cameras.realsense import RealSenseCamera
+from perception.cameras.realsense_playback import RealSensePlaybackCamera
 from perception.cameras.recording import (RecordingWriter, load_recording, make_recording_cameras, record,
                                           recording_entry, write_recording_yaml)
 from perception.cameras.timebase import PlaybackTimebase

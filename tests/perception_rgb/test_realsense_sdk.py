@@ -21,7 +21,8 @@ import pytest
 
 from perception.cameras import realsense
 from perception.cameras.base import EndOfStream
-from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamera
+from perception.cameras.realsense import RealSenseCamera
+from perception.cameras.realsense_playback import RealSensePlaybackCamera
 from perception.cameras.recording import load_recording, make_recording_cameras, record, recording_entry, write_recording_yaml
 from perception.cameras.timebase import PlaybackTimebase
 from perception.config import CameraConfig, CamerasConfig

@@ -11,7 +11,8 @@ import pytest
 
 from handover.config import HandoverConfig
 from handover.records import RunRecords
-from handover.simrun import TrialSpec, _record_runtime_figures
+from handover.cell import TrialSpec
+from handover.simrun import _record_runtime_figures
 from tests.sim.conftest import make_world
 
 
