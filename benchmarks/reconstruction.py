@@ -4,7 +4,7 @@
     python benchmarks/reconstruction.py --weights runs/sho/stereoho.pt --per-object 3 --out runs/bench_rec
     python benchmarks/reconstruction.py --no-stereoho         # the geometric baselines only
 
-Scenes, backends and figures: ``perception.stereoho.evaluation``. Prints one table row per
+Scenes, backends and figures: ``sim.recon_eval``. Prints one table row per
 (views, backend): object / hand Chamfer (p50 over the held-object scenes; cm^2, the paper's sum
 over 2048-point sets and the mean form; a failed reconstruction counts as infinitely far), mean
 F-scores at 5 / 10 mm, the mean fraction of the top-10 grasps antipodal on the true object with the
@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sim.training_scenes import CellRenderer  # noqa: E402,I001  (sets MUJOCO_GL before mujoco is imported)
 
 from handover.config import load_config  # noqa: E402
-from perception.stereoho.evaluation import bench_scenes, make_backends, run_benchmark, summarise  # noqa: E402
+from sim.recon_eval import bench_scenes, make_backends, run_benchmark, summarise  # noqa: E402
 
 COLUMNS = [("views", "views", "{}"), ("backend", "backend", "{}"), ("object_cd_sum_cm2_p50", "obj CD sum", "{:.1f}"),
            ("object_cd_mean_cm2_p50", "obj CD mean", "{:.3f}"), ("object_f5mm", "obj F@5", "{:.2f}"),

@@ -1,1 +1,1 @@
-"""Hand-eye calibration of the cameras to the UR arm: ``calibrate-handeye`` (see ``calibration.cli``)."""
+"""Hand-eye calibration of the cameras to the UR arm: ``calibrate-handeye`` (see ``handover.calibrate``)."""

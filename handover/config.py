@@ -21,7 +21,7 @@ from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConf
 from core.configbase import Section
 from core.errors import ConfigError
 from perception.config import CamerasConfig, PerceptionConfig
-from sim.config import SimConfig
+from sim.config import ScriptedConfig, SimConfig
 
 log = logging.getLogger(__name__)
 
@@ -95,25 +95,6 @@ class TaskConfig(Section):
     retract_lift_m: float = Field(default=0.05, ge=0, le=0.5)
     # The state machine's decision rate.
     tick_hz: float = Field(default=50.0, gt=1, le=500)
-
-
-class ScriptedConfig(Section):
-    """A scripted person for the dry run without a simulator (cameras.type: scripted).
-
-    The person brings the object from ``start_m`` to ``handover_m`` at ``speed_mps``, holds it (or
-    sways by ``sway_m``) and lets go once the gripper holds it. ``behaviour`` picks a script.
-    """
-
-    behaviour: Literal["hold", "sway", "never", "withdraw"] = "hold"
-    start_m: list[float] = Field(default=[1.00, 0.0, 0.35], min_length=3, max_length=3)
-    handover_m: list[float] = Field(default=[0.62, 0.0, 0.35], min_length=3, max_length=3)
-    speed_mps: float = Field(default=0.5, gt=0, le=3)
-    delay_s: float = Field(default=0.5, ge=0, le=60)
-    sway_m: float = Field(default=0.03, ge=0, le=0.3)
-    sway_hz: float = Field(default=0.5, gt=0, le=5)
-    object_width_m: float = Field(default=0.07, gt=0, le=0.3)
-    # withdraw: the person pulls the object back this long after the arm starts to approach.
-    withdraw_after_s: float = Field(default=1.0, ge=0, le=60)
 
 
 class RunConfig(Section):

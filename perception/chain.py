@@ -9,19 +9,49 @@ reconstructions. The result is stamped with the frame's capture time.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from handover.config import HandoverConfig
 from core.types import GraspSet, HandoverTarget, Mat4, Observation, Reconstruction, StereoFrame, invert
 from perception.grasps import AntipodalPlanner, GraspSelector
 from perception.observer import Observer
+from perception.config import PerceptionConfig
 from perception.pipeline import Perceiver
 from perception.reconstruction import ReconstructionTracker, Reconstructor, make_reconstructor
 
 log = logging.getLogger(__name__)
+
+
+class _Workspace(Protocol):
+    @property
+    def min_m(self) -> Sequence[float]: ...
+    @property
+    def max_m(self) -> Sequence[float]: ...
+
+
+class _Safety(Protocol):
+    @property
+    def workspace(self) -> _Workspace: ...
+
+
+class _Task(Protocol):
+    @property
+    def standoff_m(self) -> float: ...
+
+
+class ChainSettings(Protocol):
+    """What ``ChainPerceiver.from_config`` reads of the root config (``handover.config.HandoverConfig``,
+    which perception, a floor below, does not import)."""
+
+    @property
+    def perception(self) -> PerceptionConfig: ...
+    @property
+    def safety(self) -> _Safety: ...
+    @property
+    def task(self) -> _Task: ...
 
 
 @dataclass
@@ -50,7 +80,7 @@ class ChainPerceiver(Perceiver):
         self.last_observation: Observation | None = None
 
     @classmethod
-    def from_config(cls, cfg: HandoverConfig, observer: Observer,
+    def from_config(cls, cfg: ChainSettings, observer: Observer,
                     reachable: Callable[[Mat4], bool] | None = None) -> "ChainPerceiver":
         p = cfg.perception
         selector = GraspSelector(p.grasps, reachable=reachable, workspace_min_m=cfg.safety.workspace.min_m,

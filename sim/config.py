@@ -1,4 +1,4 @@
-"""The MuJoCo cell's config section (``sim`` in the root config).
+"""The simulated cells' config sections: the MuJoCo cell (``sim``) and the scripted person (``scripted``).
 
 Every field has a default that gives the benchmark's cell, so ``SimConfig()`` is a complete cell.
 Distances in m, times in s, masses in kg, forces in N; positions in the base frame (the UR base at
@@ -94,3 +94,22 @@ class SimConfig(Section):
         if self.spill_tilt_deg <= self.upright_tilt_deg:
             raise ValueError("spill_tilt_deg must be above upright_tilt_deg")
         return self
+
+
+class ScriptedConfig(Section):
+    """A scripted person for the dry run without a simulator (cameras.type: scripted).
+
+    The person brings the object from ``start_m`` to ``handover_m`` at ``speed_mps``, holds it (or
+    sways by ``sway_m``) and lets go once the gripper holds it. ``behaviour`` picks a script.
+    """
+
+    behaviour: Literal["hold", "sway", "never", "withdraw"] = "hold"
+    start_m: list[float] = Field(default=[1.00, 0.0, 0.35], min_length=3, max_length=3)
+    handover_m: list[float] = Field(default=[0.62, 0.0, 0.35], min_length=3, max_length=3)
+    speed_mps: float = Field(default=0.5, gt=0, le=3)
+    delay_s: float = Field(default=0.5, ge=0, le=60)
+    sway_m: float = Field(default=0.03, ge=0, le=0.3)
+    sway_hz: float = Field(default=0.5, gt=0, le=5)
+    object_width_m: float = Field(default=0.07, gt=0, le=0.3)
+    # withdraw: the person pulls the object back this long after the arm starts to approach.
+    withdraw_after_s: float = Field(default=1.0, ge=0, le=60)

@@ -14,16 +14,17 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
 from control.interface import Gripper
-from handover.config import ScriptedConfig, TaskConfig
 from core.geometry import translate_along_z
 from core.scene import TrialMetrics, TrialSetup
 from core.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
 from perception.cameras.base import Camera
 from perception.pipeline import Perceiver
+from sim.config import ScriptedConfig
 
 log = logging.getLogger(__name__)
 
@@ -194,10 +195,16 @@ def side_grasp(p_obj: np.ndarray) -> Mat4:
     return T
 
 
+class _Task(Protocol):
+    """What the scripted perceiver reads of the task section (``handover.config.TaskConfig``)."""
+
+    standoff_m: float
+
+
 class ScriptedPerceiver(Perceiver):
     """Reports the scripted person's object and hand at each frame's capture time."""
 
-    def __init__(self, person: ScriptedPerson, task: TaskConfig, gripper: Gripper) -> None:
+    def __init__(self, person: ScriptedPerson, task: _Task, gripper: Gripper) -> None:
         self.person = person
         self.task = task
         self.gripper = gripper

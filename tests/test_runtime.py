@@ -16,10 +16,11 @@ import pytest
 
 from handover.app import Runtime
 from handover.cell import Cell
-from handover.config import HandoverConfig, ScriptedConfig, TaskConfig, load_config
+from handover.config import HandoverConfig, TaskConfig, load_config
 from core.errors import ExitCode
 from core.geometry import pose_from_vector
 from handover.records import RunRecords
+from sim.config import ScriptedConfig
 import sim.cameras  # noqa: F401  (registers cameras.type scripted, as handover does)
 from perception.cameras.factory import make_cameras
 from sim.scripted import ScriptedPerceiver, ScriptedPerson

@@ -30,7 +30,7 @@ def make_reconstructor(cfg: ReconstructionConfig) -> Reconstructor:
 
         return DepthReconstructor(cfg)
     if cfg.type == "stereoho":
-        from perception.stereoho.backend import StereoHOReconstructor
+        from perception.reconstruction.stereoho import StereoHOReconstructor
 
         return StereoHOReconstructor(cfg)
     raise ValueError(f"perception.reconstruction.type: unknown backend {cfg.type!r} (allowed: visual_hull, depth, stereoho)")

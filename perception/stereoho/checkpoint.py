@@ -63,7 +63,7 @@ def read_checkpoint(path: str | Path, *, kind: str | tuple[str, ...], key: str =
     if not str(path):
         raise CheckpointError(
             f"{key} is empty: the stereoho backend needs a checkpoint "
-            "(train one with `python -m perception.stereoho train-encoder`)"
+            "(train one with `python -m handover.stereoho train-encoder`)"
         )
     p = Path(path)
     why = missing_file_reason(p)
@@ -76,7 +76,7 @@ def read_checkpoint(path: str | Path, *, kind: str | tuple[str, ...], key: str =
         # code the file names.
         raise CheckpointError(f"{key}: {str(p)!r} is not a StereoHO checkpoint: it cannot be read as one "
                               f"({exc.__class__.__name__}); point {key} at a file written by "
-                              "`python -m perception.stereoho train-encoder`") from None
+                              "`python -m handover.stereoho train-encoder`") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{key}: {str(p)!r} is not a StereoHO checkpoint (no format: {FORMAT!r} entry)")
     version = ckpt.get("version")

@@ -1,7 +1,8 @@
 """Datasets for training and evaluation, chosen by a SPEC string.
 
     sim:N          N generated scenes (``perception.stereoho.synthetic``), 2 views each
-    sim:cell:N     N scenes rendered by the MuJoCo cell (``perception.stereoho.cell_data``), 2 views each
+    sim:cell:N     N scenes rendered by the MuJoCo cell: ``sim.cell_data.parse_cell_spec`` (the
+                   simulator is a floor above perception; ``python -m handover.stereoho`` takes both)
     obman:PATH     the ObMan layout (``perception.stereoho.datasets.ObManDataset``), 1 view each
     dexycb:PATH    the DexYCB layout (``perception.stereoho.datasets.DexYCBDataset``), 2 views each
 
@@ -90,14 +91,9 @@ def parse_spec(spec: str, cfg: ModelConfig, *, with_views: bool = True, split: s
     if not sep or not arg:
         raise InputError(f"--data {spec!r}: expected sim:N, sim:cell:N, obman:PATH or dexycb:PATH")
     if kind == "sim" and arg.startswith("cell:"):
-        from perception.stereoho.cell_data import CellDataset
-
-        try:
-            n = int(arg.partition(":")[2])
-        except ValueError:
-            raise InputError(f"--data {spec!r}: expected sim:cell:N with N a whole number of samples") from None
-        return CellDataset(n, cfg, split=split, with_views=with_views, cache_dir=kwargs.get("cache_dir"),
-                           workers=int(kwargs.get("workers", 1)))
+        # The simulator is a floor above perception: its samples come from sim.cell_data.parse_cell_spec
+        # (python -m handover.stereoho reads them).
+        raise InputError(f"--data {spec!r}: the MuJoCo cell's samples are made by sim.cell_data, not here")
     if kind == "sim":
         try:
             n = int(arg)

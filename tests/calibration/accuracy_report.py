@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from calibration.cli import main
+from handover.calibrate import main
 from calibration.result import load_result
 from core.geometry import rotation_angle
 from tests.calibration.synthetic import Dataset, eye_in_hand, eye_to_hand, eye_to_hand_side, write_dataset

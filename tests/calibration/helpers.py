@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibration.cli import main
+from handover.calibrate import main
 from core.geometry import rotation_angle
 
 

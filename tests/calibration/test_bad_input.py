@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from calibration.cli import main
+from handover.calibrate import main
 from tests.calibration.helpers import copy_folder, one_sentence
 from tests.calibration.synthetic import eye_to_hand, write_dataset
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from calibration.cli import main
+from handover.calibrate import main
 from calibration.config import CalibrationConfig
 from calibration.poses import MIN_POSES, ReachChecker, generate_poses, in_workspace
 from calibration.result import load_result

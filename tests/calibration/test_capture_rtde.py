@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibration.cli import main
+from handover.calibrate import main
 from calibration.robot import RtdeRobot
 from core.errors import HardwareError
 from control.kinematics import ik_all, ik_nearest

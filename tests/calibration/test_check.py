@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from calibration.cli import main
+from handover.calibrate import main
 from calibration.result import load_result
 from tests.calibration.fakes import FakeCamera, FakeRobot
 from tests.calibration.helpers import copy_folder

@@ -12,8 +12,8 @@ from perception.geometry_utils import T_cam_frame, pixel_indices, project_points
 from perception.reconstruction import make_reconstructor
 from perception.reconstruction import postprocess
 from perception.reconstruction.base import gather_views
-from perception.stereoho import backend as backend_mod
-from perception.stereoho.backend import StereoHOReconstructor
+from perception.reconstruction import stereoho as backend_mod
+from perception.reconstruction.stereoho import StereoHOReconstructor
 from perception.stereoho.checkpoint import save_checkpoint
 from perception.stereoho.geometry import crop_box, grid_points, make_crop
 from perception.stereoho.inference import Predictor
@@ -186,7 +186,7 @@ def test_missing_shipped_weights_name_the_config_key(tmp_path, monkeypatch) -> N
 def test_the_shipped_weights_load_and_reconstruct_a_cell_scene() -> None:
     """The committed stereoho.pt itself: loads from the default config and reconstructs a held-out cell scene."""
     from handover.config import load_config
-    from perception.stereoho.evaluation import bench_scenes
+    from sim.recon_eval import bench_scenes
     from sim.training_scenes import CellRenderer
 
     assert backend_mod.SHIPPED_WEIGHTS.is_file() and backend_mod.SHIPPED_WEIGHTS.stat().st_size <= 25 * 2**20

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from perception.stereoho import train
-from perception.stereoho.cell_data import CellDataset
-from perception.stereoho.evaluation import bench_scenes, ground_truth, raw_stereoho, score
+from sim.cell_data import CellDataset
+from sim.recon_eval import bench_scenes, ground_truth, raw_stereoho, score
 from perception.stereoho.model import ModelConfig
 
 CFG = ModelConfig(grid=16, patch=4, truncation_m=0.04, codebook_size=16, embed_dim=8, vqvae_channels=16,

@@ -64,7 +64,7 @@ def test_a_file_that_is_no_checkpoint_is_told_in_our_words(tmp_path) -> None:
         load_model(str(odd))
     text = str(err.value)
     assert "weights_only" not in text and "\x1b" not in text and "WeightsUnpickler" not in text
-    assert text.endswith("`python -m perception.stereoho train-encoder`")
+    assert text.endswith("`python -m handover.stereoho train-encoder`")
     assert "is not a StereoHO checkpoint" in text
 
 

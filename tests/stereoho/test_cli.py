@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from perception.stereoho.cli import main
+from handover.stereoho import main
 from perception.stereoho.checkpoint import read_checkpoint
 
 from tests.stereoho.conftest import TINY_YAML

@@ -185,3 +185,13 @@ class CellDataset:
         if len(self._lru) > self._lru_size:
             self._lru.popitem(last=False)
         return s
+
+
+def parse_cell_spec(spec: str, cfg: ModelConfig, *, with_views: bool = True, split: str = "train",
+                    cache_dir: str | None = None, workers: int = 1) -> CellDataset:
+    """The ``sim:cell:N`` dataset of ``spec``. Raises ``InputError`` for a bad N."""
+    try:
+        n = int(spec.removeprefix("sim:cell:"))
+    except ValueError:
+        raise InputError(f"--data {spec!r}: expected sim:cell:N with N a whole number of samples") from None
+    return CellDataset(n, cfg, split=split, with_views=with_views, cache_dir=cache_dir, workers=int(workers))

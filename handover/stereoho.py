@@ -1,13 +1,14 @@
-"""Command line of StereoHO training and evaluation.
+"""Command line of StereoHO training and evaluation (a front end: it loads the whole config, and its
+``sim:cell:N`` data is rendered by the MuJoCo cell, ``sim.cell_data``).
 
-    python -m perception.stereoho train-vqvae --part object --data sim:2000 --steps 20000 --out runs/sho
-    python -m perception.stereoho train-vqvae --part hand   --data sim:2000 --steps 20000 --out runs/sho
-    python -m perception.stereoho train-encoder --data sim:2000 --steps 50000 --out runs/sho [--imagenet resnet18.pth]
-    python -m perception.stereoho eval --data sim:200 --out runs/sho            # reads runs/sho/stereoho.pt
+    python -m handover.stereoho train-vqvae --part object --data sim:2000 --steps 20000 --out runs/sho
+    python -m handover.stereoho train-vqvae --part hand   --data sim:2000 --steps 20000 --out runs/sho
+    python -m handover.stereoho train-encoder --data sim:2000 --steps 50000 --out runs/sho [--imagenet resnet18.pth]
+    python -m handover.stereoho eval --data sim:200 --out runs/sho            # reads runs/sho/stereoho.pt
 
 Model sizes come from ``perception.reconstruction.stereoho`` (and ``cube_m``) of ``--config``
 (default: the packaged default config), changed with ``--set key.path=value`` like ``handover``.
-Multi-GPU: ``torchrun --nproc_per_node 4 -m perception.stereoho train-encoder ... --device cuda``.
+Multi-GPU: ``torchrun --nproc_per_node 4 -m handover.stereoho train-encoder ... --device cuda``.
 Exit codes: 0 done, 2 bad input (config, data, checkpoint), 1 anything else.
 """
 
@@ -19,6 +20,7 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from core.errors import InputError, exit_code_for
 
@@ -26,7 +28,7 @@ logger = logging.getLogger(__name__)
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m perception.stereoho", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m handover.stereoho", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
@@ -112,8 +114,19 @@ def _dataset_kwargs(args: argparse.Namespace) -> dict:
     return kw
 
 
-def run(args: argparse.Namespace) -> int:
+def _parse_spec(spec: str, cfg: Any, **kwargs: Any) -> Any:
+    """The dataset a SPEC names: the MuJoCo cell's (``sim:cell:N``, ``sim.cell_data``) or perception's."""
+    if spec.startswith("sim:cell:"):
+        from sim.cell_data import parse_cell_spec
+
+        kwargs.pop("image_size", None)  # the cell renders at its cameras' size
+        return parse_cell_spec(spec, cfg, **kwargs)
     from perception.stereoho.data import parse_spec
+
+    return parse_spec(spec, cfg, **kwargs)
+
+
+def run(args: argparse.Namespace) -> int:
     from perception.stereoho.train import TrainOptions, evaluate, train_encoder, train_vqvae
 
     if args.steps < 0:
@@ -123,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     if args.command == "eval":
         weights = args.weights or str(args.out / "stereoho.pt")
-        data = parse_spec(args.data, mcfg, split=args.split if args.split != "train" else "test", image_size=size,
+        data = _parse_spec(args.data, mcfg, split=args.split if args.split != "train" else "test", image_size=size,
                           **_dataset_kwargs(args))
         summary = evaluate(data, weights, out=args.out, device=args.device, dtype=args.dtype,
                            query_grid=section.query_grid, surface_m=section.surface_m, points=args.points,
@@ -139,10 +152,10 @@ def run(args: argparse.Namespace) -> int:
                        restart_dead=max(0, getattr(args, "restart_dead", 0)),
                        surface_weight=float(getattr(args, "surface_weight", 1.0)))
     if args.command == "train-vqvae":
-        data = parse_spec(args.data, mcfg, with_views=False, split=args.split, image_size=size, **_dataset_kwargs(args))
+        data = _parse_spec(args.data, mcfg, with_views=False, split=args.split, image_size=size, **_dataset_kwargs(args))
         last = train_vqvae(args.part, data, mcfg, opt)
     else:
-        data = parse_spec(args.data, mcfg, split=args.split, image_size=size, **_dataset_kwargs(args))
+        data = _parse_spec(args.data, mcfg, split=args.split, image_size=size, **_dataset_kwargs(args))
         paths = {"hand": args.vqvae_hand or args.out / "vqvae_hand.pt",
                  "object": args.vqvae_object or args.out / "vqvae_object.pt"}
         last = train_encoder(data, mcfg, opt, vqvae_paths=paths, imagenet=args.imagenet)
@@ -163,3 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         logger.error("%s", exc)
         return int(code)
+
+
+if __name__ == "__main__":  # guarded: the sim:cell cache's spawned workers import this module again
+    raise SystemExit(main())

@@ -1,5 +1,8 @@
 """``calibrate-handeye``: hand-eye calibration of the cameras (capture, solve, check, crosscheck, board).
 
+A front end on the application floor (it reads the whole config, ``handover.config``); the
+calibration itself is the ``calibration`` package.
+
 Exit codes: 0 done (check: within the limits), 1 check or crosscheck over its limits or interrupted,
 2 bad input (arguments, config, sample folder, calibration file), 3 hardware (robot, camera).
 """

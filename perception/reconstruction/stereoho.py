@@ -35,7 +35,7 @@ from perception.stereoho.model import ARCHITECTURE_KEYS, ModelConfig
 
 logger = logging.getLogger(__name__)
 
-SHIPPED_DIR = Path(__file__).resolve().with_name("weights")
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "stereoho" / "weights"  # beside the model code
 SHIPPED_WEIGHTS = SHIPPED_DIR / "stereoho.pt"
 SHIPPED_SIZES = SHIPPED_DIR / "cell.yaml"
 

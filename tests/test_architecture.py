@@ -1,0 +1,53 @@
+"""The packages' floors hold: import-linter checks the contracts of pyproject.toml's [tool.importlinter].
+
+The contracts (docs/architecture.md draws them): handover above sim and calibration, above perception
+and control, above core; no module imports a sibling that imports it back; no library module
+imports tests or benchmarks, no benchmark imports tests. An import that breaks one fails here with
+import-linter's report of the offending lines.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10: import-linter brings tomli
+    import tomli as tomllib  # type: ignore[no-redef]
+
+ROOT = Path(__file__).resolve().parent.parent
+
+LINT = ("import sys; from importlinter.cli import lint_imports; "
+        "sys.exit(lint_imports(config_filename='pyproject.toml', no_cache=True, no_logo=True))")
+
+
+def _contracts() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+
+
+def test_the_import_contracts_are_kept() -> None:
+    # This checkout's packages first on the path: grimp reads the modules the interpreter would import,
+    # and an editable install elsewhere must not be the tree that is checked.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", LINT], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=240)
+    report = out.stdout + out.stderr
+    assert out.returncode == 0, f"an import breaks the packages' floors (docs/architecture.md):\n{report}"
+    assert "broken" not in report.lower().replace("0 broken", "")
+    assert f"Contracts: {len(_contracts()['contracts'])} kept, 0 broken." in report
+
+
+def test_every_package_of_the_repository_is_under_the_contracts() -> None:
+    """A new top-level package must join the floors, or nothing would check its imports."""
+    packages = {p.parent.name for p in ROOT.glob("*/__init__.py")} | {"benchmarks"}
+    cfg = _contracts()
+    assert set(cfg["root_packages"]) == packages
+    (layers,) = [c["layers"] for c in cfg["contracts"] if c["type"] == "layers"]
+    layered = {name.strip() for layer in layers for name in layer.split("|")}
+    assert layered == packages - {"tests", "benchmarks"}
+    installed = {p.rstrip("*") for p in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+                 ["packages"]["find"]["include"]}
+    assert installed == layered
