@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from core.errors import HardwareError
+from core.errors import ExitCode, HardwareError, InputError, NotAvailableError, exit_code_for
 from handover.cell import Cell
 from handover.config import HandoverConfig
-from core.errors import ExitCode, InputError, NotAvailableError, exit_code_for
 from handover.fsm import HandoverTask, TrialOutcome
 from core.latest import Latest
 from handover.records import RunRecords, TrialRecord

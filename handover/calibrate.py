@@ -21,10 +21,8 @@ from calibration.camera import ColourCamera, RealSenseColourCamera
 from calibration.config import CalibrationConfig, calibration_section
 from calibration.robot import CaptureRobot, RtdeRobot
 from calibration.solver import METHODS
-from core.errors import HardwareError
-from core.errors import ConfigError
+from core.errors import ConfigError, ExitCode, HardwareError, InputError
 from handover.config import HandoverConfig, load_config
-from core.errors import ExitCode, InputError
 from perception.config import CameraConfig
 
 logger = logging.getLogger(__name__)

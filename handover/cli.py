@@ -15,9 +15,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from handover import interrupts
-from core.errors import ConfigError
+from core.errors import ConfigError, ExitCode, InputError, exit_code_for
 from handover.config import HandoverConfig, default_config_path, load_config
-from core.errors import ExitCode, InputError, exit_code_for
 from handover.logs import add_file_log, setup_logging
 from handover.records import RunRecords
 

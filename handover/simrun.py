@@ -21,8 +21,7 @@ from typing import Any
 from handover.app import Runtime
 from handover.cell import TrialSpec, build_mujoco_cell
 from handover.config import HandoverConfig
-from core.errors import HardwareError
-from core.errors import ExitCode, InputError
+from core.errors import ExitCode, HardwareError, InputError
 from handover.records import RunRecords
 
 log = logging.getLogger(__name__)

@@ -23,8 +23,7 @@ log = logging.getLogger(__name__)
 
 def _expected(exc: BaseException) -> bool:
     """A device fault (the gripper the scripted chain reads, a camera) is not a bug: no traceback."""
-    from core.errors import HardwareError
-    from core.errors import InputError
+    from core.errors import HardwareError, InputError
 
     return isinstance(exc, (HardwareError, InputError))
 

@@ -15,8 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from core.errors import HardwareError
-from core.errors import InputError
+from core.errors import HardwareError, InputError
 from perception.cameras.base import Camera, EndOfStream
 
 log = logging.getLogger(__name__)

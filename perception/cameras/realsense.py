@@ -22,8 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from core.errors import HardwareError
-from core.errors import InputError, NotAvailableError
+from core.errors import HardwareError, InputError, NotAvailableError
 from core.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera
 from perception.cameras.timebase import TimestampMapper

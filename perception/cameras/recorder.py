@@ -18,8 +18,7 @@ import cv2
 import numpy as np
 import yaml
 
-from core.errors import HardwareError
-from core.errors import InputError
+from core.errors import HardwareError, InputError
 from core.types import CameraCalibration, CameraFrame, StereoFrame
 from perception.cameras.base import Camera
 

@@ -1,6 +1,6 @@
 """Training (VQ-VAE per part, then the image-to-shape encoder) and evaluation.
 
-Single process (CPU or one GPU) or multi-GPU with ``torchrun --nproc_per_node N -m perception.stereoho
+Single process (CPU or one GPU) or multi-GPU with ``torchrun --nproc_per_node N -m handover.stereoho
 ...`` (DistributedDataParallel; NCCL on CUDA, gloo on CPU). Every rank draws its own batches from a
 generator seeded by (seed, rank, step), so a resumed run sees the batches it would have seen.
 Rank 0 writes the checkpoints and the metrics (JSON lines) and logs progress.

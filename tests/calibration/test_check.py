@@ -110,7 +110,7 @@ def test_loaded_result_round_trips(e2h_cal: Path, e2h: Dataset) -> None:
 
 
 def test_module_entry_point() -> None:
-    r = subprocess.run([sys.executable, "-m", "calibration", "--help"], cwd=ROOT, capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "handover.calibrate", "--help"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0 and "capture" in r.stdout and "solve" in r.stdout and "crosscheck" in r.stdout
-    r = subprocess.run([sys.executable, "-m", "calibration", "solve", "nowhere"], cwd=ROOT, capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "handover.calibrate", "solve", "nowhere"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 2 and "nowhere does not exist" in r.stderr and "Traceback" not in r.stderr

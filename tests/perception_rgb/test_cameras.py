@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from core.errors import HardwareError
-from core.errors import InputError
+from core.errors import HardwareError, InputError
 from perception.cameras.base import EndOfStream
 from perception.cameras.factory import make_cameras
 from perception.cameras.realsense import RealSenseCamera
