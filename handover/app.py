@@ -89,7 +89,7 @@ def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
 
         perceiver = ScriptedPerceiver(scene, cfg.task, gripper)
     else:
-        from handover.reach import reachable_check
+        from handover.cell import reachable_check
         from perception.chain import ChainPerceiver
         from perception.rgb import RGBObserver
 

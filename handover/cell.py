@@ -1,4 +1,4 @@
-"""The devices of one run (``Cell``), and the MuJoCo cell's assembly.
+"""The devices of one run (``Cell``), the MuJoCo cell's assembly and the grasp selector's reach test.
 
 ``handover.app.build_cell`` builds a cell from config (the MuJoCo one through ``build_mujoco_cell``),
 ``handover.simrun`` builds one per benchmark configuration; both hand it to ``handover.app.Runtime``.
@@ -14,8 +14,8 @@ from typing import Any
 
 from control.interface import Arm, Gripper
 from core.scene import Scene
+from core.types import Mat4
 from handover.config import HandoverConfig
-from handover.reach import reachable_check
 from perception.cameras.base import Camera
 from perception.pipeline import Perceiver
 
@@ -41,6 +41,14 @@ class TrialSpec:
     filled: bool
     location: int | None
     style: str
+
+
+def reachable_check(cfg: HandoverConfig) -> Callable[[Mat4], bool]:
+    """An IK check for the grasp selector: a pose the arm has any solution for."""
+    from control.kinematics import ik_all
+
+    model, tcp = cfg.robot.model, cfg.robot.tcp_offset_m
+    return lambda T: len(ik_all(T, model, tcp)) > 0
 
 
 def build_mujoco_cell(cfg: HandoverConfig, spec: TrialSpec | None, *, seed: int,

@@ -24,15 +24,18 @@ LINT = ("import sys; from importlinter.cli import lint_imports; "
         "sys.exit(lint_imports(config_filename='pyproject.toml', no_cache=True, no_logo=True))")
 
 
+def _env() -> dict[str, str]:
+    # This checkout's packages first on the path: grimp reads the modules the interpreter would import,
+    # and an editable install elsewhere must not be the tree that is checked.
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+
+
 def _contracts() -> dict:
     return tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
 
 
 def test_the_import_contracts_are_kept() -> None:
-    # This checkout's packages first on the path: grimp reads the modules the interpreter would import,
-    # and an editable install elsewhere must not be the tree that is checked.
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    out = subprocess.run([sys.executable, "-c", LINT], cwd=ROOT, env=env, capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", LINT], cwd=ROOT, env=_env(), capture_output=True, text=True,
                          timeout=240)
     report = out.stdout + out.stderr
     assert out.returncode == 0, f"an import breaks the packages' floors (docs/architecture.md):\n{report}"
@@ -51,3 +54,23 @@ def test_every_package_of_the_repository_is_under_the_contracts() -> None:
     installed = {p.rstrip("*") for p in tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
                  ["packages"]["find"]["include"]}
     assert installed == layered
+
+
+def test_the_simulators_cameras_reach_the_factory_by_registration() -> None:
+    """perception imports no sim: ``cameras.type: scripted`` works once the application loads ``sim.cameras``."""
+    probe = ("from core.errors import NotAvailableError\n"
+             "from perception.cameras.factory import make_cameras\n"
+             "from perception.config import CamerasConfig\n"
+             "cfg = CamerasConfig(type='scripted')\n"
+             "try:\n"
+             "    make_cameras(cfg)\n"
+             "except NotAvailableError as exc:\n"
+             "    print('unregistered:', exc)\n"
+             "import sim.cameras\n"
+             "print('registered:', sorted(type(c).__name__ for c in make_cameras(cfg)), len(cfg.views))\n")
+    out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("unregistered: cameras.type scripted is the simulator's")
+    names, views = lines[1].removeprefix("registered: ").rsplit(" ", 1)
+    assert names == str(["ScriptedCamera"] * int(views)) and int(views) >= 1
