@@ -53,7 +53,12 @@ class RobotConfig(Section):
 class MotionLimits(Section):
     """Cartesian limits of the Ruckig trajectory (translation and rotation)."""
 
+    # The top speed of the motions toward a person: the approach, the grasp and the retract.
     max_speed_mps: float = Field(default=0.6, gt=0, le=1.5)
+    # The top speed of the motions away from people (the carry to the table, the way home): about
+    # a UR5's practical Cartesian limit. The hand zone's braking curve still caps every motion
+    # near a hand (it allows 1 m/s only from about 0.6 m away with the defaults).
+    free_space_speed_mps: float = Field(default=1.0, gt=0, le=1.5)
     max_accel_mps2: float = Field(default=2.5, gt=0, le=10)
     max_jerk_mps3: float = Field(default=30.0, gt=0, le=500)
     max_angular_speed_rps: float = Field(default=1.5, gt=0, le=3.2)
@@ -76,8 +81,10 @@ class WorkspaceBox(Section):
 
 class SafetyConfig(Section):
     workspace: WorkspaceBox = WorkspaceBox()
-    # Overall TCP speed cap; ISO/TS 15066 guidance for transient contact with a hand is of this order.
-    max_tcp_speed_mps: float = Field(default=0.6, gt=0, le=1.5)
+    # The envelope: no TCP motion is ever faster (control.limits.free_space_speed_mps is capped by
+    # it). Near a hand the braking curve below sets the speed: at the zone's edge it is
+    # hand_slow_speed_mps, the order of ISO/TS 15066 guidance for transient contact with a hand.
+    max_tcp_speed_mps: float = Field(default=1.0, gt=0, le=1.5)
     # Within this distance of the nearest hand point the speed cap falls along a braking curve ... (inside the
     # 0.15 m standoff, so the arm reaches the standoff at full speed and slows for the grasp)
     hand_slow_zone_m: float = Field(default=0.12, ge=0, le=1.0)

@@ -77,13 +77,17 @@ class Arm(ABC):
         v_base_mps: NDArray[np.float64] | None = None,
         tracking: bool = False,
         near_hand_ok: bool = False,
+        free_space: bool = False,
     ) -> Mat4:
         """Set the Cartesian setpoint the trajectory runs toward; returns the pose actually accepted.
 
         The pose is clamped into the workspace box (logged as a safety event). ``stamp_s`` is the
         time of the information behind it; with ``tracking`` the watchdog stops the arm when no
         fresher setpoint arrives within ``safety.setpoint_max_age_s``. ``near_hand_ok`` lifts the
-        hand-zone stop for this setpoint (the grasp pose itself), not the speed cap.
+        hand-zone stop for this setpoint (the grasp pose itself), not the speed cap. ``free_space``
+        (a motion away from people: the carry, the way home; never a tracking one) may run at
+        ``control.limits.free_space_speed_mps`` instead of ``max_speed_mps``; the hand zone's
+        braking curve caps it near any hand as it caps every motion.
         Raises ``ValueError`` for a non-finite pose.
         """
 

@@ -80,6 +80,7 @@ class _Setpoint:
     tracking: bool
     near_hand_ok: bool
     seq: int
+    free_space: bool = False
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,11 @@ class ServoArm(Arm):
         self._scfg = safety_cfg
         self._clock = clock
         lim = control_cfg.limits
+        # Motions toward a person (the default) and motions in free space (the carry, the way
+        # home) have their own top speed; the envelope caps both, and the brake starts from either.
         self._cap_lin_mps = min(lim.max_speed_mps, safety_cfg.max_tcp_speed_mps)
+        self._cap_free_mps = min(lim.free_space_speed_mps, safety_cfg.max_tcp_speed_mps)
+        self._cap_env_mps = max(self._cap_lin_mps, self._cap_free_mps)
         self._cap_ang_rps = lim.max_angular_speed_rps
         self._box_lo = np.asarray(safety_cfg.workspace.min_m, dtype=np.float64)
         self._box_hi = np.asarray(safety_cfg.workspace.max_m, dtype=np.float64)
@@ -197,6 +202,7 @@ class ServoArm(Arm):
         v_base_mps: NDArray[np.float64] | None = None,
         tracking: bool = False,
         near_hand_ok: bool = False,
+        free_space: bool = False,
     ) -> Mat4:
         T = np.asarray(T_base_tcp, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -220,7 +226,8 @@ class ServoArm(Arm):
                 logger.warning("setpoint %s clamped into the workspace box to %s", np.round(T[:3, 3], 3), np.round(p, 3))
         with self._lock:
             self._seq += 1
-            self._setpoint = _Setpoint(p, R, v, float(stamp_s), tracking, near_hand_ok, self._seq)
+            self._setpoint = _Setpoint(p, R, v, float(stamp_s), tracking, near_hand_ok, self._seq,
+                                       free_space=free_space and not tracking)
         sent = np.eye(4)
         sent[:3, :3] = R
         sent[:3, 3] = p
@@ -461,14 +468,15 @@ class ServoArm(Arm):
         # can start (the jerk ramp from full acceleration plus two cycles); outside the zone the
         # cap is the speed that can still brake to the zone's speed at its edge.
         near_ok = sp.near_hand_ok if sp is not None else False
-        hand_cap = self._cap_lin_mps
+        top_mps = self._cap_free_mps if sp is not None and sp.free_space else self._cap_lin_mps
+        hand_cap = top_mps
         if hand is not None:
             stale = now - hand.stamp_s > self._scfg.hand_points_max_age_s
             d = nearest_distance_m(p_cmd, hand.points_base)
             d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_s
             hand_cap = hand_speed_cap_mps(
                 d_eff,
-                max_speed_mps=self._cap_lin_mps,
+                max_speed_mps=top_mps,
                 slow_zone_m=self._scfg.hand_slow_zone_m,
                 slow_speed_mps=self._scfg.hand_slow_speed_mps,
                 stop_m=self._scfg.hand_stop_m,
@@ -479,7 +487,7 @@ class ServoArm(Arm):
             if sp is not None and hand_cap < self._scfg.hand_slow_speed_mps and self._is_retreat(p_cmd, sp.p_m, d, hand.points_base):
                 # Moving away from the hand is always allowed at the zone's speed: a person who
                 # steps into the arm must never pin it in place next to their hand.
-                hand_cap = min(self._scfg.hand_slow_speed_mps, self._cap_lin_mps)
+                hand_cap = min(self._scfg.hand_slow_speed_mps, top_mps)
                 self._events.add("hand_retreat", f"retreating from the hand at up to {hand_cap:.3f} m/s, {d:.3f} m from it",
                                  {"cap_mps": hand_cap, "distance_m": d})
             if stale:
@@ -493,10 +501,10 @@ class ServoArm(Arm):
                     f"speed ({self._scfg.hand_slow_speed_mps:.2f} m/s) until the hand is seen again",
                     {"age_s": now - hand.stamp_s, "cap_mps": hand_cap},
                 )
-            elif hand_cap < self._cap_lin_mps:
+            elif hand_cap < top_mps:
                 self._events.add("hand_speed_cap", f"TCP speed capped to {hand_cap:.3f} m/s, {d:.3f} m from the hand", {"cap_mps": hand_cap, "distance_m": d})
-        factor = combine_speed_factors(app_factor, hand_cap / self._cap_lin_mps)
-        cap_lin = self._cap_lin_mps * factor
+        factor = combine_speed_factors(app_factor, hand_cap / top_mps)
+        cap_lin = top_mps * factor
         cap_ang = self._cap_ang_rps * factor
 
         brake = closing or sp is None
@@ -626,8 +634,8 @@ class ServoArm(Arm):
         inp.current_position = [0.0] * 6
         inp.current_velocity = self._v_cmd.tolist()
         inp.current_acceleration = self._a_cmd.tolist()
-        inp.max_velocity = [self._cap_lin_mps] * 3 + [self._cap_ang_rps] * 3
-        inp.min_velocity = [-self._cap_lin_mps] * 3 + [-self._cap_ang_rps] * 3
+        inp.max_velocity = [self._cap_env_mps] * 3 + [self._cap_ang_rps] * 3
+        inp.min_velocity = [-self._cap_env_mps] * 3 + [-self._cap_ang_rps] * 3
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
 

@@ -96,6 +96,10 @@ class TaskConfig(Section):
     home_pose: PoseVec = Field(default=[0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092], min_length=6, max_length=6)
     # After grasping, the retract goes back to the standoff distance (the paper) and up by this.
     retract_lift_m: float = Field(default=0.05, ge=0, le=0.5)
+    # The carry starts once the retract is this close to its end (m): the arm blends into the
+    # carry instead of braking to the standoff first. The object has then backed out of the hand
+    # by the standoff distance less this (10 cm with the defaults).
+    retract_blend_m: float = Field(default=0.05, ge=0, le=0.3)
     # The state machine's decision rate.
     tick_hz: float = Field(default=50.0, gt=1, le=500)
 

@@ -61,8 +61,8 @@ TRANSITIONS: list[dict[str, Any]] = [
     {"trigger": "safety_stop", "source": [s for s in STATES if s not in ("done", "stopped")], "dest": "stopped"},
 ]
 
-# States in which the fingers are at (or around) the object: leaving one for home backs out first.
-ENGAGED_STATES = ("standoff", "grasping", "retracting", "delivering")
+# A backout shorter than this (m) is not worth a waypoint.
+MIN_BACKOUT_M = 0.005
 # Object points this close to a hand point are ambiguous for the set-down height (one voxel).
 HAND_OVERLAP_M = 0.011
 # Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
@@ -199,7 +199,8 @@ class HandoverTask:
         self._last_target: HandoverTarget | None = None
         self._object_below_tcp_m: float | None = None
         self._last_arm_sample_s = -float("inf")
-        self._fingers_engaged = False
+        # Where the fingers last were at the object (a grasp started, a release); None: never.
+        self._fingers_at_T: Mat4 | None = None
         self._home_waypoints: list[Mat4] = []
         # The set-down: "above" (moving to the pose above the table), "lowering" (the guarded
         # descent), "releasing" (the fingers open); the force reading the descent started from.
@@ -217,10 +218,6 @@ class HandoverTask:
         self.outcome.phases_s[src] = self.outcome.phases_s.get(src, 0.0) + (now - self._state_since_s)
         self._state_since_s = now
         self._tracking_retries = 0
-        if src in ENGAGED_STATES:
-            self._fingers_engaged = True
-        elif src in ("waiting_for_object", "approaching"):
-            self._fingers_engaged = False
         reason = event.kwargs.get("reason", "")
         self.records.event("transition", src=src, dst=self.state, trigger=event.event.name, reason=reason)
         log.info("%s -> %s (%s)%s", src, self.state, event.event.name, f": {reason}" if reason else "")
@@ -255,7 +252,9 @@ class HandoverTask:
         self._place_phase = "above"
         force = self.arm.state().tcp_force_base_n
         self._place_tare_n = float(force[2]) if force is not None else 0.0
-        self._command_move(T)
+        # The carry runs at the free-space speed: away from the person, and the hand zone's
+        # braking curve still slows it near any hand it sees.
+        self._command_move(T, free_space=True)
 
     def on_enter_homing(self, event: Any) -> None:
         self.arm.set_speed_factor(1.0)  # the set-down's slow descent ends here on every path
@@ -263,7 +262,9 @@ class HandoverTask:
         # The hand points stay: the perception worker keeps them fresh while the hand is seen, and
         # after an abort the hand may still be at the fingers.
         self._home_waypoints = [self.home_T]
-        if self._fingers_engaged:
+        T_now = self.arm.state().T_base_tcp
+        backed_m = self._backed_out_m(T_now)
+        if backed_m is not None and backed_m < self.cfg.standoff_m - MIN_BACKOUT_M:
             # The fingers are around an object (just released on the table, or in the person's
             # hand after an abort): back out along the approach axis first, then go home. A straight
             # line home swept the open fingers sideways through the object and tipped it over.
@@ -272,13 +273,27 @@ class HandoverTask:
             # red-cup set-downs). Only never below where the fingers are, for an approach from below.
             # The first backout_slow_m (the pads' length) goes at the set-down's slow speed: a pad
             # that touches the rim on the way out nudges the object instead of knocking it over.
-            T_now = self.arm.state().T_base_tcp
+            # Only as far as the standoff from where the fingers were: backing out a whole standoff
+            # more from the standoff itself (an abort there) carried the wrist of an arm reaching
+            # away from its base onto the base axis, where no joint solution exists.
             for back_m in (self.cfg.backout_slow_m, self.cfg.standoff_m):
-                T = translate_along_z(T_now, -back_m)
+                if back_m - backed_m < MIN_BACKOUT_M:
+                    continue
+                T = translate_along_z(T_now, -(back_m - backed_m))
                 T[2, 3] = max(float(T[2, 3]), float(T_now[2, 3]))
                 self._home_waypoints.insert(-1, T)
-            self.arm.set_speed_factor(self.cfg.place_speed_factor)
-        self._command_move(self._home_waypoints.pop(0))
+            if backed_m < self.cfg.backout_slow_m:
+                self.arm.set_speed_factor(self.cfg.place_speed_factor)
+        T_first = self._home_waypoints.pop(0)
+        self._command_move(T_first, free_space=not self._home_waypoints)
+
+    def _backed_out_m(self, T_now: Mat4) -> float | None:
+        """How far (m) the TCP has backed out along the approach axis from where the fingers were
+        last at the object; None when they never were this trial."""
+        if self._fingers_at_T is None:
+            return None
+        axis = self._fingers_at_T[:3, 2]
+        return max(0.0, float(np.dot(self._fingers_at_T[:3, 3] - T_now[:3, 3], axis)))
 
     def on_enter_aborted(self, event: Any) -> None:
         self._abort_reason = event.kwargs.get("reason", "aborted")
@@ -292,8 +307,8 @@ class HandoverTask:
         # A protective or emergency stop: never move by itself; the operator must clear it.
         self.arm.hold()
 
-    def _command_move(self, T: Mat4) -> None:
-        self._move_T = self.arm.set_target(T, stamp_s=self.clock(), tracking=False)
+    def _command_move(self, T: Mat4, *, free_space: bool = False) -> None:
+        self._move_T = self.arm.set_target(T, stamp_s=self.clock(), tracking=False, free_space=free_space)
 
     # ----------------------------------------------------------------------------- gripper
     def _start_grip(self, kind: str) -> None:
@@ -527,10 +542,11 @@ class HandoverTask:
                                                  self.cfg.grasp_rot_tol_rad):
             self.outcome.grasp_attempts += 1
             # The last grasp pose, not tracked: the arm finishes the last few mm and stays there.
-            self.arm.set_target(tgt.T_base_grasp, stamp_s=tgt.t_s, tracking=False, near_hand_ok=True)
+            self._fingers_at_T = self.arm.set_target(tgt.T_base_grasp, stamp_s=tgt.t_s, tracking=False,
+                                                     near_hand_ok=True)
             self._start_grip("grasp")
 
-    async def _arrived(self, now: float, arm: ArmState, *, settle: bool = True) -> bool:
+    async def _arrived(self, now: float, arm: ArmState, *, settle: bool = True, pos_tol_m: float | None = None) -> bool:
         if self._move_T is None:
             return False
         if self._time_in_state(now) > self.cfg.move_timeout_s:
@@ -540,12 +556,13 @@ class HandoverTask:
             # Not "dropped": the arm did not get there, whatever it holds (it goes home with it).
             await self.abort(reason=f"{self.state} took longer than {self.cfg.move_timeout_s:.0f} s")
             return False
-        return (arm.settled or not settle) and self._near(arm.T_base_tcp, self._move_T, self.cfg.reach_pos_tol_m,
-                                                          self.cfg.reach_rot_tol_rad)
+        tol_m = self.cfg.reach_pos_tol_m if pos_tol_m is None else max(pos_tol_m, self.cfg.reach_pos_tol_m)
+        return (arm.settled or not settle) and self._near(arm.T_base_tcp, self._move_T, tol_m, self.cfg.reach_rot_tol_rad)
 
     async def _step_retracting(self, now: float, arm: ArmState) -> None:
-        # The retract is a waypoint: passing within the tolerance is enough, the arm need not stop.
-        if not await self._arrived(now, arm, settle=False):
+        # The retract is a waypoint: within retract_blend_m of its end the carry takes over, and
+        # the arm turns toward the table without braking to the standoff first.
+        if not await self._arrived(now, arm, settle=False, pos_tol_m=self.cfg.retract_blend_m):
             return
         width = await asyncio.get_running_loop().run_in_executor(self._executor, self.gripper.width_m)
         if width < MIN_HELD_WIDTH_M:
@@ -679,6 +696,7 @@ class HandoverTask:
         self._disarm_guard()
         self._place_phase = "releasing"
         self.outcome.release_pose = arm.T_base_tcp.copy()
+        self._fingers_at_T = self.outcome.release_pose
         z = float(arm.T_base_tcp[2, 3])
         self.records.event("release", where=where, z_m=z, below_above_m=self._place_above_z_m - z,
                            speed_mps=arm.tcp_speed_mps)
@@ -690,7 +708,8 @@ class HandoverTask:
             # A waypoint: passing it is enough (the arm need not stop), as for the retract.
             if await self._arrived(now, arm, settle=False):
                 self.arm.set_speed_factor(1.0)  # clear of the object: full speed from here
-                self._command_move(self._home_waypoints.pop(0))
+                T = self._home_waypoints.pop(0)
+                self._command_move(T, free_space=not self._home_waypoints)
             return
         if await self._arrived(now, arm) and not self.gripper_busy:
             await self.homed(reason="at home")

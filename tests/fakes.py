@@ -44,7 +44,7 @@ class FakeArm(Arm):
     def start(self) -> None:
         self.started = True
 
-    def set_target(self, T_base_tcp, *, stamp_s, v_base_mps=None, tracking=False, near_hand_ok=False):
+    def set_target(self, T_base_tcp, *, stamp_s, v_base_mps=None, tracking=False, near_hand_ok=False, free_space=False):
         if not np.all(np.isfinite(T_base_tcp)):
             raise ValueError("non-finite pose")
         with self._lock:

@@ -287,7 +287,8 @@ async def test_guarded_set_down_opens_when_the_table_pushes_back(tmp_path: Path)
     assert TaskConfig().place_speed_factor in arm.speed_factors and arm.speed_factors[-1] == 1.0
     # Backing out: first straight back along the approach axis (+x here) with no lift.
     release_T = out.release_pose
-    after = [T for T, _ in arm.targets if T[0, 3] < release_T[0, 3] - 1e-3]
+    last_descent = max(i for i, (T, _) in enumerate(arm.targets) if T[2, 3] < release_T[2, 3])
+    after = [T for T, _ in arm.targets[last_descent + 1:]]
     assert after[0][2, 3] == pytest.approx(release_T[2, 3], abs=1e-6)
     assert after[0][0, 3] == pytest.approx(release_T[0, 3] - TaskConfig().backout_slow_m, abs=1e-6)
 
@@ -351,3 +352,48 @@ async def test_the_set_down_opens_only_after_the_control_loop_stopped_the_arm_on
     assert 0.065 - 0.00125 - 0.001 <= rel["z_m"] <= 0.065
     # Armed for the set-down, disarmed once released (homing must not stop on a brush).
     assert arm.guard_calls[0] == TaskConfig().place_contact_force_n and arm.guard_calls[-1] is None
+
+
+def _targets_from(task_state: str, marks: dict[str, int]) -> Callable[[HandoverTask, FakeArm], None]:
+    """A ``during`` hook that notes how many setpoints the arm had when ``task_state`` began."""
+    def during(task: HandoverTask, arm: FakeArm) -> None:
+        if task.state == task_state and task_state not in marks:
+            marks[task_state] = len(arm.targets)
+    return during
+
+
+async def test_an_abort_at_the_standoff_goes_straight_home(tmp_path: Path) -> None:
+    # The fingers never reached the object: no backout. Backing out a whole standoff more from the
+    # standoff carried the wrist of an arm that reaches away from its base onto the base axis,
+    # where the simulated UR5 found no joint solution and homing timed out (cracker box, bench).
+    def swaying(t: float, i: int):
+        sway = 0.05 * np.sin(2 * np.pi * 2.0 * t)
+        return side_grasp_target(OBJECT_P + np.array([0, sway, 0]), t_s=time.monotonic(), frame_index=i)
+    marks: dict[str, int] = {}
+    out, path, arm, _, _ = await run(tmp_path, swaying, during=_targets_from("homing", marks),
+                                     stable_time_s=5.0, approach_timeout_s=1.0)
+    assert path[-3:] == ["aborted", "homing", "done"] and "standoff" in path
+    home = pose_from_vector(TaskConfig().home_pose)
+    homing_targets = [T for T, _ in arm.targets[marks["homing"] - 1:]]
+    assert all(np.allclose(T[:3, 3], home[:3, 3]) for T in homing_targets[-1:])
+    assert len({tuple(np.round(T[:3, 3], 4)) for T in homing_targets}) == 1  # home, and nothing before it
+
+
+async def test_after_a_drop_in_the_retract_the_backout_ends_at_the_standoff_distance(tmp_path: Path) -> None:
+    g = FakeGripper()
+
+    def during(task: HandoverTask, arm: FakeArm) -> None:
+        if task.state == "retracting":
+            g._width = 0.0  # the object slipped out: the fingers closed fully
+        if task.state == "homing" and "homing" not in marks:
+            marks["homing"] = len(arm.targets)
+    marks: dict[str, int] = {}
+    out, path, arm, *_ = await run(tmp_path, still_person, gripper=g, during=during)
+    assert out.outcome == "dropped"
+    grasp_T = next(T for T, near in arm.targets if near)  # the grasp setpoints are the near-hand ones
+    axis = grasp_T[:3, 2]
+    after = [T for T, _ in arm.targets[marks["homing"]:]]
+    backed = [float(np.dot(grasp_T[:3, 3] - T[:3, 3], axis)) for T in after[:-1]]  # the waypoints
+    # Backing out a whole standoff more from the retract (where the drop was seen) went to twice it.
+    assert all(b <= TaskConfig().standoff_m + 1e-6 for b in backed)
+    assert np.allclose(after[-1][:3, 3], pose_from_vector(TaskConfig().home_pose)[:3, 3])

@@ -370,3 +370,56 @@ def test_the_force_guard_stops_the_arm_within_a_cycle_of_the_table_pushing_back(
         assert wait_until(lambda: arm.state().force_guard_n is None, 0.5)
     finally:
         arm.close()
+
+
+def test_free_space_speed_only_far_from_the_hand_and_the_arm_stops_short_of_hand_stop(arm_factory: ArmFactory) -> None:
+    """A carry at the free-space top speed (1 m/s) straight at a hand: it slows along the braking
+    curve, enters the zone no faster than the zone's speed and stops short of ``hand_stop_m``."""
+    arm = arm_factory()  # the defaults: zone 0.12 m, 0.25 m/s at its edge, stop at 0.02 m, 1 m/s top
+    T_start = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
+    T_start[:3, 3] = [0.15, 0.45, 0.30]
+    arm.set_target(T_start, stamp_s=time.monotonic(), free_space=True)
+    assert wait_until(lambda: arm.state().settled and np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T_start[:3, 3]) < 1e-3, 4.0)
+    direction = np.array([0.5, -0.8, 0.0]) / np.linalg.norm([0.5, -0.8, 0.0])
+    hand = T_start[:3, 3] + 0.92 * direction
+    goal = offset(T_start, list(0.97 * direction))  # beyond the hand
+    arm.set_hand_points(hand[None, :], time.monotonic())
+    log = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.0:
+        arm.set_target(goal, stamp_s=time.monotonic(), free_space=True)
+        arm.set_hand_points(hand[None, :], time.monotonic())
+        st = arm.state()
+        log.append((float(np.linalg.norm(st.T_base_tcp[:3, 3] - hand)), st.tcp_speed_mps))
+        time.sleep(0.004)
+    assert max(s for _, s in log) > 0.75  # it did go faster than the approach's 0.6 m/s far from the hand
+    assert max(s for _, s in log) <= 1.0 + SPEED_TOL_MPS
+    assert all(s <= 0.25 + SPEED_TOL_MPS for d, s in log if d <= 0.12)  # into the zone no faster than its speed
+    assert min(d for d, _ in log) >= 0.02  # and never inside hand_stop_m
+    assert log[-1][0] < 0.04 and log[-1][1] < 0.05  # crawling to a stop just short of hand_stop_m
+
+
+def test_free_space_motion_from_its_top_speed_brakes_for_a_hand_at_the_braking_distance(arm_factory: ArmFactory) -> None:
+    """A hand that appears ahead of a carry at full speed, just where the braking curve allows that
+    speed: the arm still stops short of ``hand_stop_m``; the approach's own limit is unchanged."""
+    arm = arm_factory()
+    T_start = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
+    T_start[:3, 3] = [0.15, 0.45, 0.30]
+    arm.set_target(T_start, stamp_s=time.monotonic(), free_space=True)
+    assert wait_until(lambda: arm.state().settled and np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T_start[:3, 3]) < 1e-3, 4.0)
+    direction = np.array([0.5, -0.8, 0.0]) / np.linalg.norm([0.5, -0.8, 0.0])
+    goal = offset(T_start, list(0.90 * direction))
+    arm.set_target(goal, stamp_s=time.monotonic(), free_space=True)
+    assert wait_until(lambda: arm.state().tcp_speed_mps > 0.95, 2.0)
+    p = arm.state().T_base_tcp[:3, 3]
+    # The curve allows 1 m/s from zone + (1 - 0.25^2) / (2 * 1 m/s^2) = 0.59 m; the reaction
+    # allowance (about 0.18 s of travel) is the arm's own margin.
+    hand = p + 0.59 * direction
+    dist = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 2.0:
+        arm.set_hand_points(hand[None, :], time.monotonic())
+        arm.set_target(goal, stamp_s=time.monotonic(), free_space=True)
+        dist.append(float(np.linalg.norm(arm.state().T_base_tcp[:3, 3] - hand)))
+        time.sleep(0.004)
+    assert min(dist) >= 0.02
