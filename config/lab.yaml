@@ -37,6 +37,7 @@ task:
   table_z_m: 0.0                 # table top height in the base frame (m)
   home_pose: [0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092]   # where the arm waits and returns to (UR pose vector)
   retract_lift_m: 0.05           # the retract goes back to the standoff and up by this (m)
+  retract_blend_m: 0.05          # the carry takes over this close to the retract's end (m), without braking there
   tick_hz: 50.0                  # decision rate of the state machine (Hz)
 
 cameras:
@@ -224,7 +225,8 @@ gripper:
 
 control:
   limits:
-    max_speed_mps: 0.6           # Cartesian speed limit (m/s)
+    max_speed_mps: 0.6           # top speed of the motions toward a person: approach, grasp, retract (m/s)
+    free_space_speed_mps: 1.0    # top speed of the carry and the way home (m/s); the hand zone still caps it near a hand
     max_accel_mps2: 2.5          # Cartesian acceleration limit (m/s^2)
     max_jerk_mps3: 30.0          # Cartesian jerk limit (m/s^3)
     max_angular_speed_rps: 1.5   # rotation speed limit (rad/s)
@@ -244,7 +246,7 @@ safety:
   workspace:
     min_m: [-0.30, -0.70, 0.03]  # workspace box corner, base frame (m); setpoints are clamped inside
     max_m: [0.80, 0.70, 0.90]    # opposite corner (m)
-  max_tcp_speed_mps: 0.6         # TCP speed cap (m/s)
+  max_tcp_speed_mps: 1.0         # the envelope: no TCP motion is faster (m/s)
   hand_slow_zone_m: 0.12         # within this of the hand the cap falls ... (m)
   hand_slow_speed_mps: 0.25      # ... from this speed at the zone's edge ... (m/s)
   hand_stop_m: 0.02              # ... to zero here, except for the grasp pose (m)

@@ -158,9 +158,6 @@ class ServoArm(Arm):
         self._watchdog_seq = -1
         self._track_err_since: float | None = None
         self._last_dir: NDArray[np.float64] | None = None
-        # Time before a braking command takes hold: the jerk ramp from full acceleration to full
-        # deceleration, plus two cycles (one to see, one to act).
-        self._reaction_s = 2.0 * lim.max_accel_mps2 / lim.max_jerk_mps3 + 2.0 * self._dt
 
     # -- Arm API -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -177,8 +174,6 @@ class ServoArm(Arm):
             self._dt = self.backend.period_s
             self._otg = ruckig.Ruckig(6, self._dt)
             self._stats = CycleStats(self._dt, window=self._ccfg.stats_window, overrun_factor=self._ccfg.overrun_factor)
-            lim = self._ccfg.limits
-            self._reaction_s = 2.0 * lim.max_accel_mps2 / lim.max_jerk_mps3 + 2.0 * self._dt
         try:
             sample = self.backend.read()
         except HardwareError:
@@ -473,7 +468,7 @@ class ServoArm(Arm):
         if hand is not None:
             stale = now - hand.stamp_s > self._scfg.hand_points_max_age_s
             d = nearest_distance_m(p_cmd, hand.points_base)
-            d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_s
+            d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_time_s(v_cmd, self._a_cmd[:3])
             hand_cap = hand_speed_cap_mps(
                 d_eff,
                 max_speed_mps=top_mps,
@@ -605,6 +600,17 @@ class ServoArm(Arm):
         self._publish(sample, speed_mps=speed, settled=settled, factor=factor, T_cmd=T_cmd)
         self._last_sample = sample
         return settled, ruckig_us
+
+    def _reaction_time_s(self, v_mps: NDArray[np.float64], a_mps2: NDArray[np.float64]) -> float:
+        """Time (s) before a full deceleration takes hold from the commanded motion: the jerk ramp
+        from the present acceleration along the motion to full deceleration, plus two cycles (one
+        to see, one to act). From full acceleration that is 2 a / j + 2 cycles (0.18 s with the
+        defaults); an arm cruising at the zone's cap needs about half of it."""
+        lim = self._ccfg.limits
+        speed = float(np.linalg.norm(v_mps))
+        a_along = float(np.dot(a_mps2, v_mps)) / speed if speed > 1e-9 else float(np.linalg.norm(a_mps2))
+        a_along = min(max(a_along, -lim.max_accel_mps2), lim.max_accel_mps2)
+        return (lim.max_accel_mps2 + a_along) / lim.max_jerk_mps3 + 2.0 * self._dt
 
     def _update(self) -> tuple[ruckig.Result | None, float]:
         """One Ruckig step; None when it finds no profile. Returns the calculation time in us too.

@@ -618,6 +618,7 @@ class HandoverTask:
         # The guarded descent: slowly down until the table pushes back, at most place_search_m
         # below where the foot should touch (the workspace box's floor still bounds it).
         self._place_phase = "lowering"
+        self.records.event("set_down", phase="lowering", z_m=float(arm.T_base_tcp[2, 3]), speed_mps=arm.tcp_speed_mps)
         self._place_tare_n = float(arm.tcp_force_base_n[2])
         self._place_above_z_m = float(T_above[2, 3])
         T = T_above.copy()
@@ -655,6 +656,7 @@ class HandoverTask:
         # kicks a tall object over (a bottle pressed with 74 N fell). The control loop stops the
         # way up as the push falls (lifting the object off the table and dropping it is no better).
         self._place_phase = "unloading"
+        self.records.event("set_down", phase="unloading", z_m=float(arm.T_base_tcp[2, 3]), push_n=push_n)
         T = arm.T_base_tcp.copy()
         T[2, 3] += UNLOAD_MAX_M
         self.arm.set_speed_factor(self.cfg.place_speed_factor * UNLOAD_SPEED_FRACTION)

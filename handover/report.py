@@ -17,6 +17,8 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 SCORE_KEYS = ("G", "D", "delta", "gamma", "gamma_5s", "mu")
+# The phases of a handover, robot start to release: they add up to the trial's t_s.
+HANDOVER_PHASES = ("approaching", "standoff", "grasping", "retracting", "delivering")
 STATE_ORDER = ["idle", "waiting_for_object", "approaching", "standoff", "grasping", "retracting", "delivering",
                "homing", "aborted", "stopped", "done"]
 
@@ -58,6 +60,41 @@ def group_rows(trials: list[dict[str, Any]], key: Any) -> list[tuple[Any, dict[s
     return rows
 
 
+def phase_budget(trials: list[dict[str, Any]]) -> list[tuple[str, dict[str, tuple[float, float]]]]:
+    """Per object (and "all"), the median and p90 (s) of each handover phase and of the whole
+    handover, over the delivered trials that recorded their phases."""
+    done = [t for t in trials if t.get("outcome") == "delivered" and t.get("phases_s") and t.get("t_s") is not None]
+    groups: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for t in done:
+        groups[t.get("object") or "-"].append(t)
+    out = []
+    for name, ts in [*sorted(groups.items()), ("all", done)]:
+        if not ts:
+            continue
+        row = {}
+        for ph in (*HANDOVER_PHASES, "t_s"):
+            vals = [float(t["t_s"]) if ph == "t_s" else float(t["phases_s"].get(ph, 0.0)) for t in ts]
+            row[ph] = (float(np.median(vals)), float(np.percentile(vals, 90)))
+        out.append((name, row))
+    return out
+
+
+def _budget_lines(trials: list[dict[str, Any]]) -> list[str]:
+    budget = phase_budget(trials)
+    if not budget:
+        return []
+    head = "| object | " + " | ".join(HANDOVER_PHASES) + " | handover t |"
+    lines = ["## Time budget (delivered trials; median / p90, s)", "",
+             "Robot start to release, phase by phase; the slowest phase of each row is in bold.", "",
+             head, "|" + "---|" * (head.count("|") - 1)]
+    for name, row in budget:
+        slowest = max(HANDOVER_PHASES, key=lambda ph: row[ph][0])
+        cells = [f"**{row[ph][0]:.2f}** / {row[ph][1]:.2f}" if ph == slowest else f"{row[ph][0]:.2f} / {row[ph][1]:.2f}"
+                 for ph in HANDOVER_PHASES]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {row['t_s'][0]:.2f} / {row['t_s'][1]:.2f} |")
+    return lines + [""]
+
+
 def _table(rows: list[tuple[Any, dict[str, Any]]], first: str) -> list[str]:
     head = f"| {first} | trials | G | D | delta | gamma | gamma_5s | mu | median t (s) | hand contacts | min clearance (mm) | failures |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -93,6 +130,7 @@ def write_report(run_dir: Path, *, title: str = "Handover report") -> Path:
                                                   f"{t.get('location') if t.get('location') is not None else '-'}, "
                                                   f"{t.get('style') or '-'}"), "configuration")
         lines += [""]
+    lines += _budget_lines(trials)
     lines += _runtime_lines(summary.get("runtime"))
     plots = [p.name for p in sorted(run_dir.glob("*.png"))]
     if plots:
@@ -136,8 +174,34 @@ def _events(run_dir: Path) -> list[dict[str, Any]]:
     return out
 
 
+def _plot_budget(run_dir: Path, trials: list[dict[str, Any]]) -> Path | None:
+    """``phases.png``: each object's median phase times, stacked, robot start to release."""
+    import matplotlib.pyplot as plt
+
+    budget = phase_budget(trials)
+    if not budget:
+        return None
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(budget) + 3), 3.8))
+    x = np.arange(len(budget))
+    bottom = np.zeros(len(budget))
+    for ph in HANDOVER_PHASES:
+        vals = np.array([row[ph][0] for _, row in budget])
+        ax.bar(x, vals, 0.7, bottom=bottom, label=ph)
+        bottom += vals
+    ax.set_xticks(x, [name for name, _ in budget], rotation=20, ha="right")
+    ax.set_ylabel("median time (s)")
+    ax.set_title("Time budget per object (delivered trials)")
+    ax.legend(fontsize=7, ncol=len(HANDOVER_PHASES), loc="upper center", bbox_to_anchor=(0.5, -0.25))
+    fig.tight_layout()
+    p = run_dir / "phases.png"
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    return p
+
+
 def write_plots(run_dir: Path, *, timeline_trial: int = 0) -> list[Path]:
-    """``scores.png`` (mean scores per object) and ``timeline.png`` (states and TCP speed of one trial)."""
+    """``scores.png`` (mean scores per object), ``phases.png`` (the time budget per object) and
+    ``timeline.png`` (states and TCP speed of one trial)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -164,6 +228,9 @@ def write_plots(run_dir: Path, *, timeline_trial: int = 0) -> list[Path]:
         fig.savefig(p, dpi=100)
         plt.close(fig)
         written.append(p)
+    budget_png = _plot_budget(run_dir, trials)
+    if budget_png is not None:
+        written.append(budget_png)
     events = _events(run_dir)
     starts = [e["t_s"] for e in events if e["kind"] == "trial_started" and e.get("trial") == timeline_trial]
     if starts:

@@ -21,6 +21,13 @@ def test_scores_follow_the_paper() -> None:
     assert (s.G, s.D, s.delta, s.gamma, s.mu) == (1.0, 0.0, 0.0, 0.0, 0.0)
 
 
+# Each object's phases (s); the handovers' t_s is 5.0 (the phases of a real trial add up to it).
+PHASES = {"red_cup": {"waiting_for_object": 1.0, "approaching": 1.0, "standoff": 0.2, "grasping": 1.3,
+                      "retracting": 0.5, "delivering": 2.0, "homing": 3.0},
+          "wine_glass": {"approaching": 0.8, "standoff": 0.4, "grasping": 2.4, "retracting": 0.6,
+                         "delivering": 0.8}}
+
+
 def make_run(tmp_path: Path) -> RunRecords:
     rec = RunRecords(tmp_path, HandoverConfig(), command="test")
     for i, (obj, outcome) in enumerate([("red_cup", "delivered"), ("red_cup", "aborted"), ("wine_glass", "delivered")]):
@@ -32,7 +39,8 @@ def make_run(tmp_path: Path) -> RunRecords:
         rec.add_trial(TrialRecord(trial=i, object=obj, location=1, style="still", outcome=outcome,
                                   failure="" if delivered else "object withdrawn by 0.20 m", t_s=5.0 if delivered else None,
                                   d_mm=20.0 if delivered else None, scores=scores, hand_contacts=0,
-                                  min_hand_clearance_m=0.05))
+                                  min_hand_clearance_m=0.05,
+                                  phases_s=PHASES[obj] if delivered else {"waiting_for_object": 10.0}))
         rec.event("trial_finished", trial=i, outcome=outcome, failure="", handover_t_s=5.0)
     return rec
 
@@ -65,11 +73,16 @@ def test_report_and_plots_from_a_run_folder(tmp_path: Path) -> None:
     with open(tmp_path / "events.jsonl", "a") as fh:
         fh.write('{"t_s": 9.9, "kind": "cut')  # a line cut by a kill
     plots = write_plots(tmp_path)
-    assert {p.name for p in plots} == {"scores.png", "timeline.png"}
+    assert {p.name for p in plots} == {"scores.png", "phases.png", "timeline.png"}
     assert all(p.stat().st_size > 1000 and p.read_bytes()[:4] == b"\x89PNG" for p in plots)
     text = write_report(tmp_path).read_text()
     assert "| red_cup | 2 | 0.50 | 0.50 |" in text and "### wine_glass" in text
     assert "1x object withdrawn by 0.20 m" in text and "![scores.png](scores.png)" in text
+    # The time budget: per object the median / p90 of each phase, the slowest in bold.
+    assert "| red_cup | 1.00 / 1.00 | 0.20 / 0.20 | 1.30 / 1.30 | 0.50 / 0.50 | **2.00** / 2.00 | 5.00 / 5.00 |" in text
+    assert "| wine_glass | 0.80 / 0.80 | 0.40 / 0.40 | **2.40** / 2.40 | 0.60 / 0.60 | 0.80 / 0.80 |" in text
+    # "all": the medians of two trials (their mean), the p90 near the larger.
+    assert "| all | 0.90 / 0.98 | 0.30 / 0.38 | **1.85** / 2.29 |" in text
 
 
 def test_the_events_alone_rebuild_the_summary(tmp_path: Path) -> None:
