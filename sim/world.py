@@ -82,6 +82,8 @@ GRASP_SOLIMP = "0.999 0.9999 0.001"
 # Pads pressing with at least this fraction of the grip force have clamped the object: the grip
 # lock (static friction) engages, and a person's hold can feel the arm pull.
 CLAMP_FRACTION = 0.75
+# A new minimum robot-hand clearance below this (m) goes into the log, with the two geoms.
+CLEARANCE_NOTE_M = 0.01
 # Checks run every this many physics steps (contacts, grip, release) / clearance.
 CONTACT_EVERY = 5
 CLEARANCE_EVERY = 10
@@ -440,6 +442,7 @@ class World:
             self.hand_contact_events = 0
             self._hand_pairs: set[tuple[int, int]] = set()
             self.min_clearance_m = math.inf
+            self.min_clearance_where: tuple[float, str, str] = (0.0, "", "")
             self.max_tilt_deg = 0.0
             self._released = False
         return plan
@@ -749,8 +752,13 @@ class World:
             if flat[k] >= best:
                 break
             i, j = divmod(int(k), h.size)
-            dist = mujoco.mj_geomDistance(m, d, int(r[i]), int(h[j]), CLEARANCE_MAX_M, self._fromto)
-            best = min(best, max(0.0, float(dist)))
+            dist = max(0.0, float(mujoco.mj_geomDistance(m, d, int(r[i]), int(h[j]), CLEARANCE_MAX_M, self._fromto)))
+            if dist < best:
+                best = dist
+                self.min_clearance_where = (float(d.time), self.geom_names[int(r[i])], self.geom_names[int(h[j])])
+        if best < self.min_clearance_m and best < CLEARANCE_NOTE_M:
+            t_sim, robot_geom, hand_geom = self.min_clearance_where
+            log.info("robot-hand clearance %.1f mm (%s to %s, sim time %.2f s)", best * 1000.0, robot_geom, hand_geom, t_sim)
         self.min_clearance_m = best
 
     def _object_centre_locked(self) -> NDArray[np.float64]:
