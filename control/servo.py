@@ -80,6 +80,7 @@ class _Setpoint:
     tracking: bool
     near_hand_ok: bool
     seq: int
+    free_space: bool = False
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,11 @@ class ServoArm(Arm):
         self._scfg = safety_cfg
         self._clock = clock
         lim = control_cfg.limits
+        # Motions toward a person (the default) and motions in free space (the carry, the way
+        # home) have their own top speed; the envelope caps both, and the brake starts from either.
         self._cap_lin_mps = min(lim.max_speed_mps, safety_cfg.max_tcp_speed_mps)
+        self._cap_free_mps = min(lim.free_space_speed_mps, safety_cfg.max_tcp_speed_mps)
+        self._cap_env_mps = max(self._cap_lin_mps, self._cap_free_mps)
         self._cap_ang_rps = lim.max_angular_speed_rps
         self._box_lo = np.asarray(safety_cfg.workspace.min_m, dtype=np.float64)
         self._box_hi = np.asarray(safety_cfg.workspace.max_m, dtype=np.float64)
@@ -153,9 +158,6 @@ class ServoArm(Arm):
         self._watchdog_seq = -1
         self._track_err_since: float | None = None
         self._last_dir: NDArray[np.float64] | None = None
-        # Time before a braking command takes hold: the jerk ramp from full acceleration to full
-        # deceleration, plus two cycles (one to see, one to act).
-        self._reaction_s = 2.0 * lim.max_accel_mps2 / lim.max_jerk_mps3 + 2.0 * self._dt
 
     # -- Arm API -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -172,8 +174,6 @@ class ServoArm(Arm):
             self._dt = self.backend.period_s
             self._otg = ruckig.Ruckig(6, self._dt)
             self._stats = CycleStats(self._dt, window=self._ccfg.stats_window, overrun_factor=self._ccfg.overrun_factor)
-            lim = self._ccfg.limits
-            self._reaction_s = 2.0 * lim.max_accel_mps2 / lim.max_jerk_mps3 + 2.0 * self._dt
         try:
             sample = self.backend.read()
         except HardwareError:
@@ -197,6 +197,7 @@ class ServoArm(Arm):
         v_base_mps: NDArray[np.float64] | None = None,
         tracking: bool = False,
         near_hand_ok: bool = False,
+        free_space: bool = False,
     ) -> Mat4:
         T = np.asarray(T_base_tcp, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -220,7 +221,8 @@ class ServoArm(Arm):
                 logger.warning("setpoint %s clamped into the workspace box to %s", np.round(T[:3, 3], 3), np.round(p, 3))
         with self._lock:
             self._seq += 1
-            self._setpoint = _Setpoint(p, R, v, float(stamp_s), tracking, near_hand_ok, self._seq)
+            self._setpoint = _Setpoint(p, R, v, float(stamp_s), tracking, near_hand_ok, self._seq,
+                                       free_space=free_space and not tracking)
         sent = np.eye(4)
         sent[:3, :3] = R
         sent[:3, 3] = p
@@ -461,14 +463,15 @@ class ServoArm(Arm):
         # can start (the jerk ramp from full acceleration plus two cycles); outside the zone the
         # cap is the speed that can still brake to the zone's speed at its edge.
         near_ok = sp.near_hand_ok if sp is not None else False
-        hand_cap = self._cap_lin_mps
+        top_mps = self._cap_free_mps if sp is not None and sp.free_space else self._cap_lin_mps
+        hand_cap = top_mps
         if hand is not None:
             stale = now - hand.stamp_s > self._scfg.hand_points_max_age_s
             d = nearest_distance_m(p_cmd, hand.points_base)
-            d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_s
+            d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_time_s(v_cmd, self._a_cmd[:3])
             hand_cap = hand_speed_cap_mps(
                 d_eff,
-                max_speed_mps=self._cap_lin_mps,
+                max_speed_mps=top_mps,
                 slow_zone_m=self._scfg.hand_slow_zone_m,
                 slow_speed_mps=self._scfg.hand_slow_speed_mps,
                 stop_m=self._scfg.hand_stop_m,
@@ -479,7 +482,7 @@ class ServoArm(Arm):
             if sp is not None and hand_cap < self._scfg.hand_slow_speed_mps and self._is_retreat(p_cmd, sp.p_m, d, hand.points_base):
                 # Moving away from the hand is always allowed at the zone's speed: a person who
                 # steps into the arm must never pin it in place next to their hand.
-                hand_cap = min(self._scfg.hand_slow_speed_mps, self._cap_lin_mps)
+                hand_cap = min(self._scfg.hand_slow_speed_mps, top_mps)
                 self._events.add("hand_retreat", f"retreating from the hand at up to {hand_cap:.3f} m/s, {d:.3f} m from it",
                                  {"cap_mps": hand_cap, "distance_m": d})
             if stale:
@@ -493,10 +496,10 @@ class ServoArm(Arm):
                     f"speed ({self._scfg.hand_slow_speed_mps:.2f} m/s) until the hand is seen again",
                     {"age_s": now - hand.stamp_s, "cap_mps": hand_cap},
                 )
-            elif hand_cap < self._cap_lin_mps:
+            elif hand_cap < top_mps:
                 self._events.add("hand_speed_cap", f"TCP speed capped to {hand_cap:.3f} m/s, {d:.3f} m from the hand", {"cap_mps": hand_cap, "distance_m": d})
-        factor = combine_speed_factors(app_factor, hand_cap / self._cap_lin_mps)
-        cap_lin = self._cap_lin_mps * factor
+        factor = combine_speed_factors(app_factor, hand_cap / top_mps)
+        cap_lin = top_mps * factor
         cap_ang = self._cap_ang_rps * factor
 
         brake = closing or sp is None
@@ -598,6 +601,17 @@ class ServoArm(Arm):
         self._last_sample = sample
         return settled, ruckig_us
 
+    def _reaction_time_s(self, v_mps: NDArray[np.float64], a_mps2: NDArray[np.float64]) -> float:
+        """Time (s) before a full deceleration takes hold from the commanded motion: the jerk ramp
+        from the present acceleration along the motion to full deceleration, plus two cycles (one
+        to see, one to act). From full acceleration that is 2 a / j + 2 cycles (0.18 s with the
+        defaults); an arm cruising at the zone's cap needs about half of it."""
+        lim = self._ccfg.limits
+        speed = float(np.linalg.norm(v_mps))
+        a_along = float(np.dot(a_mps2, v_mps)) / speed if speed > 1e-9 else float(np.linalg.norm(a_mps2))
+        a_along = min(max(a_along, -lim.max_accel_mps2), lim.max_accel_mps2)
+        return (lim.max_accel_mps2 + a_along) / lim.max_jerk_mps3 + 2.0 * self._dt
+
     def _update(self) -> tuple[ruckig.Result | None, float]:
         """One Ruckig step; None when it finds no profile. Returns the calculation time in us too.
 
@@ -626,8 +640,8 @@ class ServoArm(Arm):
         inp.current_position = [0.0] * 6
         inp.current_velocity = self._v_cmd.tolist()
         inp.current_acceleration = self._a_cmd.tolist()
-        inp.max_velocity = [self._cap_lin_mps] * 3 + [self._cap_ang_rps] * 3
-        inp.min_velocity = [-self._cap_lin_mps] * 3 + [-self._cap_ang_rps] * 3
+        inp.max_velocity = [self._cap_env_mps] * 3 + [self._cap_ang_rps] * 3
+        inp.min_velocity = [-self._cap_env_mps] * 3 + [-self._cap_ang_rps] * 3
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
 
