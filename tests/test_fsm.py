@@ -371,7 +371,7 @@ async def test_an_abort_at_the_standoff_goes_straight_home(tmp_path: Path) -> No
         return side_grasp_target(OBJECT_P + np.array([0, sway, 0]), t_s=time.monotonic(), frame_index=i)
     marks: dict[str, int] = {}
     out, path, arm, _, _ = await run(tmp_path, swaying, during=_targets_from("homing", marks),
-                                     stable_time_s=5.0, approach_timeout_s=1.0)
+                                     stable_time_s=10.0, approach_timeout_s=3.0)
     assert path[-3:] == ["aborted", "homing", "done"] and "standoff" in path
     home = pose_from_vector(TaskConfig().home_pose)
     homing_targets = [T for T, _ in arm.targets[marks["homing"] - 1:]]
