@@ -1,21 +1,23 @@
 """MediaPipe Hands (the models ship in the mediapipe wheel) with a crop search for small hands.
 
 A person 1-2 m from a 1280x720 camera shows a hand of ~60 px; MediaPipe's palm detector sees the
-whole frame at 192x192, where that hand is ~10 px and is missed. So the detector runs on crops:
+whole frame at 192x192, where that hand is ~10 px and is missed. So:
 
-1. tracking: a square crop around the last detection (``crop_scale`` x the hand's size, at least
-   ``min_crop_px``), kept still while the hand stays well inside it (so MediaPipe's own landmark
-   tracking stays valid) and re-centred otherwise; a lost hand keeps its crop for ``track_frames``.
-   One video-mode graph does all of it: while it holds the hand a call runs only the landmark model
-   (the steady state, one call per view per frame); when it drops the hand it holds nothing, so the
-   same crop given to it again runs its palm detector there (the retry), and a hand found by the
-   search below is picked up by its palm detector on the next frame. Its graph is never restarted
-   (``reset`` closes it and rebuilds the models: about as costly as three tracked calls);
+1. tracking: MediaPipe's landmark model alone, on the rotated square its hand tracking derives
+   from the last frame's landmarks, kept in full-image pixels (``perception.hands.landmark_roi``):
+   one model call per view per frame in the steady state, wherever the hand goes in the image.
+   When the hand presence falls below ``min_tracking_confidence`` the same call is made once
+   more on a square 1.3 times as big (the size MediaPipe cuts round a palm detection); only when
+   that fails too does the palm detector run, in a crop round the last hand (``crop_scale`` x its
+   size, at least ``min_crop_px``), which a lost hand keeps for ``track_frames`` frames. (This
+   replaces MediaPipe's video mode, whose region lived in the coordinates of the crop it was
+   given: re-centring the crop made it look in the wrong place, and every drop cost its palm
+   detector, about twice a landmark call. No graph is ever restarted.)
 2. search, when the crop does not hold the hand (while a lost hand's crop is kept, only every
    ``search_every_frames`` frames): the view's region of interest (``cameras.views[].roi``) or the
    full frame, then ``tiles_per_frame`` tiles of a grid of overlapping ``tile_px`` squares, taken
    round robin over the frames (so a small hand anywhere is found within a few frames at a bounded
-   cost per frame).
+   cost per frame), by MediaPipe Hands in image mode (palm detector, then landmarks).
 
 MediaPipe labels handedness as if the image were mirrored (a selfie camera); the cameras here are
 not, so the label is swapped unless ``hand.mirrored_input`` is set.
@@ -33,10 +35,12 @@ from handover.errors import NotAvailableError
 from handover.types import Box
 from perception.config import HandConfig
 from perception.hands.base import HandDetection, HandDetector, box_from_landmarks
+from perception.hands.landmark_roi import Roi, roi_from_landmarks
 
 log = logging.getLogger(__name__)
 
 Region = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), integer pixels
+RETRY_SCALE = 1.3  # a dropped hand's second landmark call: MediaPipe's palm-to-region scale 2.6 over its 2.0
 
 
 def _hands_module() -> Any:
@@ -77,16 +81,18 @@ class MediaPipeHands(HandDetector):
 
     def __init__(self, cfg: HandConfig, roi: Box | None = None) -> None:
         mp_hands = _hands_module()
+        from perception.hands.landmark_roi import LandmarkGraph
+
         self.cfg = cfg
         self.roi = roi
-        common = dict(max_num_hands=cfg.max_hands, model_complexity=cfg.model_complexity,
-                      min_detection_confidence=cfg.min_detection_confidence)
-        # Tracking runs MediaPipe in video mode on a (mostly still) crop; search in image mode.
-        self._tracker = mp_hands.Hands(static_image_mode=False, min_tracking_confidence=cfg.min_tracking_confidence,
-                                       **common)
-        self._searcher = mp_hands.Hands(static_image_mode=True, **common)
-        self._crop: Region | None = None
-        self._tracking = False  # the video-mode graph holds a hand (its next call runs landmarks only)
+        # Tracking: the landmark model on our own region; search: MediaPipe Hands in image mode.
+        self._landmarks = LandmarkGraph(cfg.model_complexity)
+        self._searcher = mp_hands.Hands(static_image_mode=True, max_num_hands=cfg.max_hands,
+                                        model_complexity=cfg.model_complexity,
+                                        min_detection_confidence=cfg.min_detection_confidence,
+                                        min_tracking_confidence=cfg.min_tracking_confidence)
+        self._region: Roi | None = None  # the landmark model's next region (full-image pixels)
+        self._crop: Region | None = None  # where a lost hand is looked for by the palm detector
         self._lost = 0
         self._tile = 0
         self._closed = False
@@ -96,16 +102,16 @@ class MediaPipeHands(HandDetector):
     # ------------------------------------------------------------------ search
     def detect(self, image: NDArray[np.uint8]) -> HandDetection | None:
         h, w = image.shape[:2]
-        if self._crop is not None:
-            held = self._tracking
+        if self._region is not None:
             det = self._track(image)
-            if det is None and held:
-                # A small hand is often dropped by the video-mode tracker for one frame. Having
-                # dropped it, the graph holds no hand, so the same crop again runs its palm detector
-                # there (one extra call on a miss only, and no graph restart).
-                det = self._track(image)
             if det is not None:
-                self._follow(det, w, h)
+                return det
+            self._region = None
+        if self._crop is not None:
+            # Lost (now or up to track_frames ago): the palm detector in the crop round the last hand.
+            det = self._run(self._searcher, image, self._crop)
+            if det is not None:
+                self._found(det, w, h, self._crop)
                 return det
             self._lost += 1
             if self._lost > self.cfg.track_frames or self.last is None:
@@ -116,7 +122,7 @@ class MediaPipeHands(HandDetector):
         for region in self._search_regions(w, h):
             det = self._run(self._searcher, image, region)
             if det is not None:
-                self._start_tracking(det, w, h)
+                self._found(det, w, h, region)
                 return det
         return None
 
@@ -127,18 +133,31 @@ class MediaPipeHands(HandDetector):
         return self._crop is None or (self._lost - 1) % self.cfg.search_every_frames == 0
 
     def _track(self, image: NDArray[np.uint8]) -> HandDetection | None:
-        assert self._crop is not None
-        det = self._run(self._tracker, image, self._crop)
-        self._tracking = det is not None
-        return det
+        """The landmark model in the tracked region, then once in a wider one (a small hand's presence
+        score often dips below the threshold for a frame while the wider square still holds it)."""
+        assert self._region is not None
+        for region in (self._region, self._region.scaled(RETRY_SCALE)):
+            self.calls += 1
+            res = self._landmarks.run(image, region)
+            if res is not None and res.presence >= self.cfg.min_tracking_confidence:
+                det = self._detection(res.landmarks_px, res.world_m, res.label, res.label_score, image.shape)
+                self._found(det, image.shape[1], image.shape[0], None)
+                return det
+        return None
 
-    def _start_tracking(self, det: HandDetection, w: int, h: int) -> None:
-        """A hand found by the image-mode search: the tracker takes it up in a crop around it."""
-        if self._tracking:  # it holds another hand, in another crop's coordinates (rare: see detect_in)
-            self._tracker.reset()
-            self._tracking = False
-        self._crop = None
-        self._follow(det, w, h)
+    def _found(self, det: HandDetection, w: int, h: int, searched: Region | None) -> None:
+        """Track this hand from the next frame: the landmark region from its landmarks, the crop round it.
+
+        A hand the palm detector found in a wider region (the full frame, a tile) was small there and
+        its landmarks are rough: the next frame runs the palm detector again in the crop round it."""
+        self.last = det
+        self._lost = 0
+        x0, y0, x1, y1 = det.box
+        size = max(x1 - x0, y1 - y0, 1.0)
+        side = max(self.cfg.min_crop_px, self.cfg.crop_scale * size)
+        self._crop = square_region((x0 + x1) / 2, (y0 + y1) / 2, side, w, h)
+        wide = searched is not None and max(searched[2] - searched[0], searched[3] - searched[1]) > 1.5 * side
+        self._region = None if wide else roi_from_landmarks(det.landmarks_px)
 
     def detect_in(self, image: NDArray[np.uint8], regions: list[Region]) -> HandDetection | None:
         """Search only these regions (image mode); a hand found there is tracked from now on.
@@ -149,7 +168,7 @@ class MediaPipeHands(HandDetector):
         for region in regions:
             det = self._run(self._searcher, image, region)
             if det is not None:
-                self._start_tracking(det, w, h)
+                self._found(det, w, h, region)
                 return det
         return None
 
@@ -169,24 +188,6 @@ class MediaPipeHands(HandDetector):
                     regions.append(tiles[self._tile % len(tiles)])
                     self._tile += 1
         return regions
-
-    def _follow(self, det: HandDetection, w: int, h: int) -> None:
-        """Keep the tracking crop still while the hand is well inside it; re-centre it otherwise."""
-        self.last = det
-        self._lost = 0
-        x0, y0, x1, y1 = det.box
-        cx, cy, size = (x0 + x1) / 2, (y0 + y1) / 2, max(x1 - x0, y1 - y0, 1.0)
-        want = max(self.cfg.min_crop_px, self.cfg.crop_scale * size)
-        crop = self._crop
-        if crop is not None:
-            side = crop[2] - crop[0]
-            ccx, ccy = (crop[0] + crop[2]) / 2, (crop[1] + crop[3]) / 2
-            inside = x0 >= crop[0] + 0.1 * side and x1 <= crop[2] - 0.1 * side and \
-                y0 >= crop[1] + 0.1 * side and y1 <= crop[3] - 0.1 * side
-            near = abs(cx - ccx) < 0.2 * side and abs(cy - ccy) < 0.2 * side
-            if inside and near and 0.7 * want <= side <= 1.4 * want:
-                return
-        self._crop = square_region(cx, cy, want, w, h)
 
     # ------------------------------------------------------------------ one MediaPipe call
     def _run(self, hands: Any, image: NDArray[np.uint8], region: Region) -> HandDetection | None:
@@ -210,12 +211,16 @@ class MediaPipeHands(HandDetector):
             if res.multi_handedness and i < len(res.multi_handedness):
                 c = res.multi_handedness[i].classification[0]
                 label, score = c.label.lower(), float(c.score)
-            if not self.cfg.mirrored_input:
-                label = {"left": "right", "right": "left"}.get(label, label)
-            det = HandDetection(px, world, label, score, box_from_landmarks(px, image.shape[1], image.shape[0]))
+            det = self._detection(px, world, label, score, image.shape)
             if best is None or self._prefer(det, best):
                 best = det
         return best
+
+    def _detection(self, px: NDArray[np.float64], world: NDArray[np.float64] | None, label: str, score: float,
+                   shape: tuple[int, ...]) -> HandDetection:
+        if not self.cfg.mirrored_input:
+            label = {"left": "right", "right": "left"}.get(label, label)
+        return HandDetection(px, world, label, score, box_from_landmarks(px, shape[1], shape[0]))
 
     def _prefer(self, a: HandDetection, b: HandDetection) -> bool:
         """With several hands: the one nearest the tracked hand, else the configured one, else the bigger."""
@@ -228,15 +233,13 @@ class MediaPipeHands(HandDetector):
         return a.size_px > b.size_px
 
     def reset(self) -> None:
+        self._region = None
         self._crop = None
         self.last = None
         self._lost = 0
-        if not self._closed and self._tracking:
-            self._tracker.reset()
-        self._tracking = False
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            self._tracker.close()
+            self._landmarks.close()
             self._searcher.close()
