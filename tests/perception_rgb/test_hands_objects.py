@@ -109,36 +109,94 @@ def test_mediapipe_finds_a_small_hand_in_tiles():
 
 
 
-def test_mediapipe_tracks_with_one_call_a_frame_and_never_restarts_its_graph():
-    """The steady state is one MediaPipe call per frame; a hand dropped for a frame is taken up again
-    from its crop by the same video-mode graph. Restarting that graph (``Hands.reset``: it closes it
-    and rebuilds both models) cost more than the call itself, and used to follow every search hit
-    and every lost frame."""
+def _count_palm_calls(det) -> list[int]:
+    """Wrap the image-mode searcher (palm detector, then landmarks): its calls are counted."""
+    counted: list[int] = []
+    real = det._searcher.process
+    det._searcher.process = lambda image: (counted.append(1), real(image))[1]  # type: ignore[method-assign]
+    return counted
+
+
+def test_mediapipe_tracks_with_one_landmark_call_a_frame_and_no_palm_detector():
+    """The steady state is one call per frame, the landmark model alone on the region from the last
+    landmarks; a hand lost for a frame is taken up again from its crop by the palm detector."""
     from perception.hands.mediapipe_hands import MediaPipeHands
 
     img = np.full((720, 1280, 3), (70, 80, 95), np.uint8)
     lm = draw_hand(img, (300.0, 400.0), 30.0)
     blank = np.full_like(img, (70, 80, 95))
     det = MediaPipeHands(HandConfig())
-    restarts = []
-    real_reset = det._tracker.reset
-    det._tracker.reset = lambda: (restarts.append(1), real_reset())[1]  # type: ignore[method-assign]
     try:
         for _ in range(14):
             if det.detect(img) is not None:
                 break
+        assert det.detect(img) is not None  # a tile hit: the palm detector again in the crop round it
+        palm = _count_palm_calls(det)
         calls = det.calls
         for _ in range(4):
-            assert det.detect(img) is not None
-        assert det.calls == calls + 4  # tracked: one call a frame
-        assert det.detect(blank) is None  # dropped for a frame: searched, the crop kept
+            found = det.detect(img)
+            assert found is not None and np.abs(found.landmarks_px - lm).mean() < 6.0
+        assert det.calls == calls + 4 and palm == []  # tracked: one landmark call a frame
+        assert det.detect(blank) is None  # lost for a frame: searched, the crop kept
         calls = det.calls
         found = det.detect(img)
         assert found is not None and det.calls == calls + 1  # taken up again from the crop in one call
         assert np.abs(found.landmarks_px - lm).mean() < 6.0
-        assert restarts == []
     finally:
         det.close()
+
+
+def test_mediapipe_follows_a_moving_hand_without_the_palm_detector():
+    """The tracked region lives in full-image pixels: a small hand crossing the image (the old video
+    mode lost it whenever its crop was re-centred) is followed by one landmark call a frame."""
+    from perception.hands.mediapipe_hands import MediaPipeHands
+
+    bg = np.full((720, 1280, 3), (70, 80, 95), np.uint8)
+    det = MediaPipeHands(HandConfig())
+    try:
+        img = bg.copy()
+        draw_hand(img, (300.0, 400.0), 30.0)
+        for _ in range(14):
+            if det.detect(img) is not None:
+                break
+        assert det.detect(img) is not None
+        palm = _count_palm_calls(det)
+        calls, errors = det.calls, []
+        for k in range(1, 16):  # 12 px a frame: 180 px, out of any crop the hand started in
+            img = bg.copy()
+            lm = draw_hand(img, (300.0 + 12.0 * k, 400.0 - 4.0 * k), 30.0)
+            found = det.detect(img)
+            assert found is not None
+            errors.append(float(np.abs(found.landmarks_px - lm).mean()))
+        assert palm == [] and det.calls - calls <= 2 * 15  # at most the wider retry
+        assert max(errors) < 6.0
+    finally:
+        det.close()
+
+
+def test_landmark_region_matches_mediapipes_own():
+    """``roi_from_landmarks`` is MediaPipe's HandLandmarksToRect + its tracking graph's transform:
+    the same rect as the one its video-mode graph computes from the same landmarks."""
+    from mediapipe.python.solution_base import SolutionBase
+
+    from perception.hands.landmark_roi import roi_from_landmarks
+
+    img = np.full((480, 480, 3), (70, 80, 95), np.uint8)
+    draw_hand(img, (230.0, 330.0), 60.0, angle_rad=0.5)
+    graph = SolutionBase(binary_graph_path="mediapipe/modules/hand_landmark/hand_landmark_tracking_cpu.binarypb",
+                         side_inputs={"model_complexity": 0, "num_hands": 1, "use_prev_landmarks": True},
+                         outputs=["multi_hand_landmarks", "hand_rects_from_landmarks"])
+    try:
+        out = graph.process(img)
+        assert out.multi_hand_landmarks
+        px = np.array([[p.x * 480, p.y * 480] for p in out.multi_hand_landmarks[0].landmark])
+        rect = out.hand_rects_from_landmarks[0]
+        roi = roi_from_landmarks(px)
+        assert abs(roi.cx - rect.x_center * 480) < 0.05 and abs(roi.cy - rect.y_center * 480) < 0.05
+        assert abs(roi.side - rect.width * 480) < 0.05 and abs(roi.side - rect.height * 480) < 0.05
+        assert abs(roi.rotation - rect.rotation) < 1e-4
+    finally:
+        graph.close()
 
 
 def test_mediapipe_rate_limits_the_wide_search_while_a_lost_hands_crop_is_kept():
@@ -155,15 +213,16 @@ def test_mediapipe_rate_limits_the_wide_search_while_a_lost_hands_crop_is_kept()
         for _ in range(14):
             if det.detect(img) is not None:
                 break
-        assert det.detect(img) is not None
+        assert det.detect(img) is not None and det.detect(img) is not None
         per_frame = []
         for _ in range(5):
             calls = det.calls
             assert det.detect(blank) is None
             per_frame.append(det.calls - calls)
-        # dropped: tracker + its retry + full frame + tile; then the crop only; crop + search; the
-        # 4th lost frame gives the crop up (track_frames 3) and searches; then the search alone
-        assert per_frame == [4, 1, 3, 3, 2]
+        # dropped: the region + the wider region + the crop + full frame + tile; then the crop
+        # only; crop + search; the 4th lost frame gives the crop up (track_frames 3) and searches;
+        # then the search alone
+        assert per_frame == [5, 1, 3, 3, 2]
     finally:
         det.close()
 
