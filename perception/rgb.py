@@ -53,6 +53,7 @@ class ViewDetails:
     hand_mask: np.ndarray | None = None
     candidates: tuple[Candidate, ...] = ()
     chosen: int | None = None
+    person_prob: np.ndarray | None = None  # the person cue's map, computed beside the hand (same thread)
 
 
 def load_plate(path: str | Path, calib: CameraCalibration, key: str) -> np.ndarray:
@@ -75,6 +76,16 @@ def _centroid_in_box(view: ViewObservation) -> tuple[float, float] | None:
     x0, y0, x1, y1 = (int(v) for v in view.object_box)
     c = mask_centroid(view.object_mask[y0:y1 + 1, x0:x1 + 1])
     return (c[0] + x0, c[1] + y0) if c is not None else None
+
+
+def _without(hand_mask: np.ndarray, obj: ObjectDetection) -> np.ndarray:
+    """The hand mask less the object's, changed inside the object's box only (the object mask is
+    empty outside it; two full-image mask operations per view cost about a millisecond)."""
+    out = hand_mask.copy()
+    x0, y0, x1, y1 = (int(v) for v in obj.box)
+    window = (slice(max(y0, 0), y1 + 1), slice(max(x0, 0), x1 + 1))
+    out[window] &= ~obj.mask[window]
+    return out
 
 
 class RGBObserver(Observer):
@@ -152,6 +163,14 @@ class RGBObserver(Observer):
             self._persons[name] = PersonSegmenter(self.cfg.object.person_every_frames, phase=len(self._persons))
         return self._persons[name]
 
+    def _person_prob(self, name: str, image: np.ndarray) -> np.ndarray:
+        """The view's person map, on the thread its segmenter is built and run on (the view's thread
+        with ``hand.parallel_views``, else this one). Blocks until done."""
+        pool = self._view_threads.get(name)
+        if pool is None:
+            return self._person(name).prob(image)
+        return pool.submit(lambda: self._person(name).prob(image)).result()
+
     def _plate(self, calib: CameraCalibration) -> np.ndarray | None:
         if calib.name not in self._plates:
             entry = self._plate_paths.get(calib.name)
@@ -177,7 +196,7 @@ class RGBObserver(Observer):
                 views.append(ViewObservation(camera=d.camera))
                 continue
             rejected = dis is not None and dis > self.cfg.hand.max_wrist_disagreement_m
-            hand_mask = d.hand_mask & ~obj.mask if obj is not None else d.hand_mask  # the two never overlap
+            hand_mask = _without(d.hand_mask, obj) if obj is not None else d.hand_mask  # the two never overlap
             views.append(ViewObservation(camera=d.camera, hand_box=d.hand.box, object_box=obj.box if obj else None,
                                          hand_mask=hand_mask, object_mask=obj.mask if obj else None,
                                          T_base_wrist=None if rejected else d.wrist_pnp,
@@ -223,7 +242,14 @@ class RGBObserver(Observer):
         t0 = time.perf_counter()
         hand = hands.detect(image)
         t["hand"] += time.perf_counter() - t0
-        return self._with_hand(calib, hand, t)
+        det = self._with_hand(calib, hand, t)
+        if hand is not None and self._person_on():
+            # On the view's own thread (hand.parallel_views): the selfie model runs beside the other
+            # view's hand, and its graph is built and run on one thread.
+            t0 = time.perf_counter()
+            det.person_prob = self._person(calib.name).prob(image)
+            t["person"] += time.perf_counter() - t0
+        return det
 
     def _with_hand(self, calib: CameraCalibration, hand: HandDetection | None, t: dict[str, float]) -> ViewDetails:
         t0 = time.perf_counter()
@@ -303,7 +329,7 @@ class RGBObserver(Observer):
                 out[i] = seg.segment(f.image, d.hand, d.hand_mask)
                 t["object mask"] += time.perf_counter() - t0
                 continue
-            cues = self._cues(f, c, t)
+            cues = self._cues(f, c, d, t)
             t0 = time.perf_counter()
             d.candidates = tuple(seg.candidates(f.image, d.hand, d.hand_mask, cues))
             t["object mask"] += time.perf_counter() - t0
@@ -326,15 +352,17 @@ class RGBObserver(Observer):
         t["stereo choice"] += time.perf_counter() - t0
         return out
 
-    def _cues(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float]) -> ViewCues:
+    def _cues(self, frame: CameraFrame, calib: CameraCalibration, d: ViewDetails, t: dict[str, float]) -> ViewCues:
         cues = ViewCues(image_size=(calib.width, calib.height))
         ocfg = self.cfg.object
         if ocfg.cue_background:
             cues.background = self._plate(calib)
         if ocfg.cue_person:
-            t0 = time.perf_counter()
-            cues.person_prob = self._person(calib.name).prob(frame.image)
-            t["person"] += time.perf_counter() - t0
+            if d.person_prob is None:  # a hand found by the epipolar search, after the view's own turn
+                t0 = time.perf_counter()
+                d.person_prob = self._person_prob(calib.name, frame.image)
+                t["person"] += time.perf_counter() - t0
+            cues.person_prob = d.person_prob
         if ocfg.cue_robot and self.robot_in_view and self._T_base_tcp is not None:
             from perception.objects.robot_mask import gripper_mask
 

@@ -223,9 +223,8 @@ class CueObjects(ObjectSegmenter):
         x0, y0, x1, y1 = region
         sh, sw = crop.shape[:2]
         plate = cv2.resize(cues.background[y0:y1, x0:x1], (sw, sh), interpolation=cv2.INTER_AREA)
-        a = cv2.GaussianBlur(crop, (3, 3), 0).astype(np.int16)
-        bpl = cv2.GaussianBlur(plate, (3, 3), 0).astype(np.int16)
-        return np.abs(a - bpl).max(axis=2).astype(np.float32)
+        diff = cv2.absdiff(cv2.GaussianBlur(crop, (3, 3), 0), cv2.GaussianBlur(plate, (3, 3), 0))
+        return diff.max(axis=2).astype(np.float32)
 
     def _person(self, region: Region, size: tuple[int, int], cues: ViewCues,
                 hand_d: NDArray[np.bool_] | None = None) -> NDArray[np.float32] | None:
@@ -293,8 +292,15 @@ def _like_border(crop: NDArray[np.uint8], b: int, k: int = 3, max_dist: float = 
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 1.0)
     cv2.setRNGSeed(0)
     _, _, centres = cv2.kmeans(edge, k, None, crit, 1, cv2.KMEANS_PP_CENTERS)
-    d = np.min(np.linalg.norm(lab.reshape(-1, 1, 3) - centres[None], axis=2), axis=1)
-    return d.reshape(crop.shape[:2]) < max_dist
+    # Squared distances, one centre at a time (no (pixels, k, 3) temporary, no square root).
+    flat = lab.reshape(-1, 3)
+    nearest: NDArray[np.float32] | None = None
+    for c in centres:
+        diff = flat - c
+        d2 = np.einsum("ij,ij->i", diff, diff)
+        nearest = d2 if nearest is None else np.minimum(nearest, d2)
+    assert nearest is not None
+    return nearest.reshape(crop.shape[:2]) < max_dist * max_dist
 
 
 def skin_pixels(crop: NDArray[np.uint8], core: NDArray[np.bool_], lm: NDArray[np.float64],
@@ -302,15 +308,19 @@ def skin_pixels(crop: NDArray[np.uint8], core: NDArray[np.bool_], lm: NDArray[np
     """Pixels whose colour (YCrCb) is within ``max_sigma`` robust deviations of the hand's own skin,
     sampled in the palm's core and at the landmarks (the median keeps a few misplaced ones out).
     Brightness counts too, with a wider floor (shading): a white cup and a brown hand can share chroma."""
-    ycc = cv2.cvtColor(crop, cv2.COLOR_RGB2YCrCb).astype(np.float32)
+    ycc = cv2.cvtColor(crop, cv2.COLOR_RGB2YCrCb)
     sh, sw = crop.shape[:2]
     idx = np.clip(np.round(lm).astype(int), 0, [sw - 1, sh - 1])
-    sample = np.concatenate([ycc[core], ycc[idx[:, 1], idx[:, 0]]])
+    sample = np.concatenate([ycc[core], ycc[idx[:, 1], idx[:, 0]]]).astype(np.float32)
     med = np.median(sample, axis=0)
     mad = np.median(np.abs(sample - med), axis=0) * 1.4826
     sigma = np.maximum(mad, np.array([SKIN_Y_SIGMA, 4.0, 4.0], np.float32))
-    d = np.abs(ycc - med) / sigma
-    return np.all(d < max_sigma, axis=2)
+    # |v - med| / sigma < max_sigma for 8-bit v: the integers strictly inside (med -+ max_sigma sigma).
+    lo = np.floor(med - max_sigma * sigma) + 1.0
+    hi = np.ceil(med + max_sigma * sigma) - 1.0
+    if np.any(lo > hi):
+        return np.zeros((sh, sw), bool)
+    return cv2.inRange(ycc, np.clip(lo, 0, 255).astype(np.float64), np.clip(hi, 0, 255).astype(np.float64)) > 0
 
 
 def _palm_core(shape: tuple[int, int], lm: NDArray[np.float64], palm: float) -> NDArray[np.bool_]:

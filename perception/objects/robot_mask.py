@@ -28,9 +28,9 @@ def gripper_mask(calib: CameraCalibration, T_base_tcp: Mat4, dilate_px: int = 4)
                                                                          (Z_MIN_M, Z_MAX_M))])
     pts = (np.asarray(T_base_tcp, dtype=np.float64) @ corners.T).T[:, :3]
     uv, in_front = project_base_points(calib, pts)
-    out = np.zeros((calib.height, calib.width), np.uint8)
+    out = np.zeros((calib.height, calib.width), bool)
     if not np.all(in_front) or not np.all(np.isfinite(uv)):
-        return out > 0
+        return out
     uv = np.clip(uv, -4 * calib.width, 4 * calib.width)
     hull = cv2.convexHull(np.round(uv).astype(np.int32))
     # Filled and dilated in the hull's window only (a full-frame dilation cost more than the rest).
@@ -38,10 +38,10 @@ def gripper_mask(calib: CameraCalibration, T_base_tcp: Mat4, dilate_px: int = 4)
     x0, y0 = (int(max(v, 0)) for v in hull.reshape(-1, 2).min(axis=0) - pad)
     x1, y1 = int(min(hull[..., 0].max() + pad + 1, calib.width)), int(min(hull[..., 1].max() + pad + 1, calib.height))
     if x1 <= x0 or y1 <= y0:
-        return out > 0
+        return out
     window = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.fillConvexPoly(window, hull - np.array([x0, y0], np.int32), 1)
     if dilate_px > 0:
         window = cv2.dilate(window, np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8))
-    out[y0:y1, x0:x1] = window
-    return out > 0
+    out[y0:y1, x0:x1] = window > 0
+    return out
