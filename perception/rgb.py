@@ -118,6 +118,7 @@ class RGBObserver(Observer):
         self.robot_in_view = robot_in_view
         self._T_base_tcp: Mat4 | None = None
         self._epi_turn: dict[str, int] = {}
+        self._frames = 0  # frames observed (the views' person maps take turns by it)
         # One thread per view for its hand (hand.parallel_views): a view's MediaPipe graphs are built
         # and run on that thread, and the views run at once.
         self._view_threads: dict[str, ThreadPoolExecutor] = {}
@@ -160,16 +161,16 @@ class RGBObserver(Observer):
         if name not in self._persons:
             from perception.objects.person import PersonSegmenter
 
-            self._persons[name] = PersonSegmenter(self.cfg.object.person_every_frames, phase=len(self._persons))
+            self._persons[name] = PersonSegmenter(self.cfg.object.person_every_frames)
         return self._persons[name]
 
-    def _person_prob(self, name: str, image: np.ndarray) -> np.ndarray:
+    def _person_prob(self, name: str, image: np.ndarray, turn: int) -> np.ndarray:
         """The view's person map, on the thread its segmenter is built and run on (the view's thread
         with ``hand.parallel_views``, else this one). Blocks until done."""
         pool = self._view_threads.get(name)
         if pool is None:
-            return self._person(name).prob(image)
-        return pool.submit(lambda: self._person(name).prob(image)).result()
+            return self._person(name).prob(image, turn)
+        return pool.submit(lambda: self._person(name).prob(image, turn)).result()
 
     def _plate(self, calib: CameraCalibration) -> np.ndarray | None:
         if calib.name not in self._plates:
@@ -210,6 +211,7 @@ class RGBObserver(Observer):
         t["triangulation"] += time.perf_counter() - t0
         valid = bool(views) and all(v.has_pair for v in views) and tri.valid
         self.timings_s = t
+        self._frames += 1
         self.details = details
         return Observation(frame_index=frame.index, t_s=frame.t_s, views=tuple(views),
                            object_centroid_base=tri.point_base,
@@ -221,19 +223,20 @@ class RGBObserver(Observer):
         (each stage's time is then the slowest view's). Blocks until all are done; re-raises."""
         pairs = list(zip(frame.frames, frame.calibrations))
         if not self.cfg.hand.parallel_views or len(pairs) < 2:
-            return [self._hand_view(f, c, t) for f, c in pairs]
+            return [self._hand_view(f, c, t, i) for i, (f, c) in enumerate(pairs)]
         per_view = [dict.fromkeys(STAGES, 0.0) for _ in pairs]
         futures = []
-        for (f, c), tv in zip(pairs, per_view):
+        for i, ((f, c), tv) in enumerate(zip(pairs, per_view)):
             if c.name not in self._view_threads:
                 self._view_threads[c.name] = ThreadPoolExecutor(1, thread_name_prefix=f"hand-{c.name}")
-            futures.append(self._view_threads[c.name].submit(self._hand_view, f, c, tv))
+            futures.append(self._view_threads[c.name].submit(self._hand_view, f, c, tv, i))
         details = [fut.result() for fut in futures]
         for stage in STAGES:
             t[stage] += max(tv[stage] for tv in per_view)
         return details
 
-    def _hand_view(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float]) -> ViewDetails:
+    def _hand_view(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float],
+                   view_index: int) -> ViewDetails:
         image = frame.image
         if image.ndim != 3 or image.shape[:2] != (calib.height, calib.width):
             raise InputError(f"camera {calib.name}: image is {image.shape[1]}x{image.shape[0]} but its calibration "
@@ -247,7 +250,7 @@ class RGBObserver(Observer):
             # On the view's own thread (hand.parallel_views): the selfie model runs beside the other
             # view's hand, and its graph is built and run on one thread.
             t0 = time.perf_counter()
-            det.person_prob = self._person(calib.name).prob(image)
+            det.person_prob = self._person(calib.name).prob(image, self._frames + view_index)
             t["person"] += time.perf_counter() - t0
         return det
 
@@ -329,7 +332,7 @@ class RGBObserver(Observer):
                 out[i] = seg.segment(f.image, d.hand, d.hand_mask)
                 t["object mask"] += time.perf_counter() - t0
                 continue
-            cues = self._cues(f, c, d, t)
+            cues = self._cues(f, c, d, t, i)
             t0 = time.perf_counter()
             d.candidates = tuple(seg.candidates(f.image, d.hand, d.hand_mask, cues))
             t["object mask"] += time.perf_counter() - t0
@@ -352,7 +355,8 @@ class RGBObserver(Observer):
         t["stereo choice"] += time.perf_counter() - t0
         return out
 
-    def _cues(self, frame: CameraFrame, calib: CameraCalibration, d: ViewDetails, t: dict[str, float]) -> ViewCues:
+    def _cues(self, frame: CameraFrame, calib: CameraCalibration, d: ViewDetails, t: dict[str, float],
+              view_index: int) -> ViewCues:
         cues = ViewCues(image_size=(calib.width, calib.height))
         ocfg = self.cfg.object
         if ocfg.cue_background:
@@ -360,7 +364,7 @@ class RGBObserver(Observer):
         if ocfg.cue_person:
             if d.person_prob is None:  # a hand found by the epipolar search, after the view's own turn
                 t0 = time.perf_counter()
-                d.person_prob = self._person_prob(calib.name, frame.image)
+                d.person_prob = self._person_prob(calib.name, frame.image, self._frames + view_index)
                 t["person"] += time.perf_counter() - t0
             cues.person_prob = d.person_prob
         if ocfg.cue_robot and self.robot_in_view and self._T_base_tcp is not None:

@@ -42,9 +42,15 @@ class PersonSegmenter:
         self._last: NDArray[np.float32] | None = None
         self.calls = 0
 
-    def prob(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
-        """The person probability of an RGB image (at the model's resolution); reuses the last one between runs."""
-        run = self._last is None or self._count % self.every_frames == 0
+    def prob(self, image: NDArray[np.uint8], turn: int | None = None) -> NDArray[np.float32]:
+        """The person probability of an RGB image (at the model's resolution); reuses the last one between runs.
+
+        ``turn``: the caller's frame number plus the view's index, so that the views take turns
+        (one model call per stereo frame at ``every_frames`` 2, whichever view found its hand first);
+        None counts this view's own calls."""
+        if turn is None:
+            turn = self._count
+        run = self._last is None or turn % self.every_frames == 0
         self._count += 1
         if not run:
             return self._last  # type: ignore[return-value]
