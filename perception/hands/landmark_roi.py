@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -114,24 +115,42 @@ def window_of(roi: Roi, width: int, height: int) -> tuple[int, int, int, int] | 
 
 
 class LandmarkGraph:
-    """MediaPipe's ``HandLandmarkCpu`` on a given region. Not thread-safe: one per view."""
+    """MediaPipe's ``HandLandmarkCpu`` on a given region. Not thread-safe: one per view.
+
+    Driven as a ``mediapipe.CalculatorGraph`` directly (``SolutionBase.process`` builds a namedtuple
+    class on every call, about a millisecond)."""
 
     def __init__(self, model_complexity: int = 0) -> None:
         try:
+            import mediapipe as mp
             from google.protobuf import text_format
+            from mediapipe.calculators.util import thresholding_calculator_pb2
             from mediapipe.framework import calculator_pb2
             from mediapipe.framework.formats import rect_pb2
-            from mediapipe.python.solution_base import SolutionBase
+            from mediapipe.python import packet_creator, packet_getter
         except ImportError as exc:
             raise NotAvailableError(f"hand.type mediapipe needs mediapipe 0.10.14 ({exc}); install it with: "
                                     f"pip install --no-deps mediapipe==0.10.14 (see the Makefile)") from None
-        self._rect = rect_pb2.NormalizedRect
-        config = text_format.Parse(_GRAPH, calculator_pb2.CalculatorGraphConfig())
-        # Landmarks of every call come out (threshold 0); the caller compares the presence score.
-        self._graph: Any = SolutionBase(graph_config=config, side_inputs={"model_complexity": model_complexity},
-                                        calculator_params={"handlandmarkcpu__ThresholdingCalculator.threshold": 0.0},
-                                        outputs=["landmarks", "world_landmarks", "handedness", _PRESENCE])
+        self._mp, self._create, self._get, self._rect = mp, packet_creator, packet_getter, rect_pb2.NormalizedRect
+        # The models are named relative to the package root (as MediaPipe's solutions set it).
+        mp.resource_util.set_resource_dir(str(Path(mp.__file__).resolve().parent.parent))
+        validated = mp.ValidatedGraphConfig()
+        validated.initialize(graph_config=text_format.Parse(_GRAPH, calculator_pb2.CalculatorGraphConfig()))
+        config = calculator_pb2.CalculatorGraphConfig()
+        config.ParseFromString(validated.binary_config)
+        for node in config.node:  # landmarks of every call come out; the caller compares the presence score
+            if node.name == "handlandmarkcpu__ThresholdingCalculator":
+                node.options.Extensions[thresholding_calculator_pb2.ThresholdingCalculatorOptions.ext].threshold = 0.0
+        self._graph = mp.CalculatorGraph(graph_config=config)
+        self._out: dict[str, Any] = {}
+        for name in ("landmarks", "world_landmarks", "handedness", _PRESENCE):
+            self._graph.observe_output_stream(name, self._keep)
+        self._graph.start_run({"model_complexity": packet_creator.create_int(int(model_complexity))})
+        self._t = 0
         self._closed = False
+
+    def _keep(self, stream: str, packet: Any) -> None:
+        self._out[stream] = packet
 
     def run(self, image: NDArray[np.uint8], roi: Roi) -> LandmarkResult | None:
         """The landmarks in ``roi`` of an RGB image (None when the region leaves the image)."""
@@ -144,19 +163,26 @@ class LandmarkGraph:
         cw, ch = x1 - x0, y1 - y0
         rect = self._rect(x_center=(roi.cx - x0) / cw, y_center=(roi.cy - y0) / ch, width=roi.side / cw,
                           height=roi.side / ch, rotation=roi.rotation)
-        out = self._graph.process({"image": crop, "roi": rect})
-        if out.landmarks is None:
+        self._out.clear()
+        self._t += 1
+        frame = self._create.create_image_frame(image_format=self._mp.ImageFormat.SRGB, data=crop)
+        self._graph.add_packet_to_input_stream("image", frame.at(self._t))
+        self._graph.add_packet_to_input_stream("roi", self._create.create_proto(rect).at(self._t))
+        self._graph.wait_until_idle()
+        if "landmarks" not in self._out or _PRESENCE not in self._out:
             return None
-        px = np.array([[p.x * cw + x0, p.y * ch + y0] for p in out.landmarks.landmark], dtype=np.float64)
+        lms = self._get.get_proto(self._out["landmarks"]).landmark
+        px = np.array([[p.x * cw + x0, p.y * ch + y0] for p in lms], dtype=np.float64)
         world = None
-        if out.world_landmarks is not None:
-            world = np.array([[p.x, p.y, p.z] for p in out.world_landmarks.landmark], dtype=np.float64)
+        if "world_landmarks" in self._out:
+            wl = self._get.get_proto(self._out["world_landmarks"]).landmark
+            world = np.array([[p.x, p.y, p.z] for p in wl], dtype=np.float64)
         label, score = "right", 0.0
-        if out.handedness is not None and out.handedness.classification:
-            c = out.handedness.classification[0]
-            label, score = c.label.lower(), float(c.score)
-        presence = float(getattr(out, _PRESENCE)) if getattr(out, _PRESENCE) is not None else 0.0
-        return LandmarkResult(presence, px, world, label, score)
+        if "handedness" in self._out:
+            cls = self._get.get_proto(self._out["handedness"]).classification
+            if cls:
+                label, score = cls[0].label.lower(), float(cls[0].score)
+        return LandmarkResult(float(self._get.get_float(self._out[_PRESENCE])), px, world, label, score)
 
     def close(self) -> None:
         if not self._closed:
