@@ -9,11 +9,13 @@ Sections (``--stages``, comma-separated):
             to compare on a shared machine, with the load average printed) the RGB observer on the
             composite handover footage at 1280x720 (benchmarks/footage.py:
             the real hand-held glass of ../shared/real/choc_handheld in the real lode_bottle stereo
-            pair, hand ~70-90 px): MediaPipe hand (tracked in its crop) + silhouette, wrist pose
-            (PnP per view + two-view triangulation), the cue-based object candidates (person =
-            selfie segmentation, background plate, robot, skin, ring), the stereo choice, the
-            triangulation check; the default config, then each cue off (its cost: the difference of
-            the CPU p50s, printed). ``--parallel-views 0`` runs the views' hands one after the other.
+            pair, hand ~70-90 px): MediaPipe hand (its landmark model on the tracked region) +
+            silhouette, wrist pose (PnP per view + two-view triangulation), the person cue (selfie
+            segmentation), the robot cue, the cue-based object candidates (background plate, skin,
+            ring), the stereo choice, the triangulation check; per stage p50 / p95; the default
+            config, then each cue of ``--cues-off`` off (its cost: the difference of the CPU p50s),
+            and a summary: the whole chain's CPU and wall p50 against the 60 ms target, each cue's
+            cost. ``--parallel-views 0/1`` sets ``hand.parallel_views`` (default: the config's).
 
 Each section is a function returning {stage: [seconds per run]}; add new sections to ``SECTIONS``.
 Not a timed test: the figures depend on the machine. Exit codes: 0 done, 2 bad arguments.
@@ -113,6 +115,12 @@ def _footage_frames(n: int, out: Path) -> list:
     return list(recording_frames(write_footage(out, frames=n, empty_frames=0), None))
 
 
+CUES: tuple[str, ...] = CUES_OFF  # --cues-off
+TARGET_MS = 60.0  # issue 12: the whole RGB chain, p50 per stereo frame on 2 cores
+# The cues with a stage of their own in the observer's timings (their direct cost).
+CUE_STAGE = {"cue_person": "person", "cue_robot": "robot", "cue_stereo": "stereo choice"}
+
+
 def bench_rgb(repeats: int, warmup: int) -> dict[str, SectionResult]:
     """The RGB observer with the default cues, then with each cue off (its cost is the difference)."""
     import tempfile
@@ -125,7 +133,7 @@ def bench_rgb(repeats: int, warmup: int) -> dict[str, SectionResult]:
         default = _rgb_run(frames, rec, {}, repeats, warmup)
         out = {"rgb 1280x720 stereo, composite footage, all cues on": default}
         cpu_p50 = float(np.percentile(default.timings["total CPU"], 50))
-        for key in CUES_OFF:
+        for key in CUES:
             off = _rgb_run(frames, rec, {key: False}, repeats, warmup)
             # The cue's cost: the default's CPU p50 less this run's (CPU time: less sensitive to the load).
             off.counts["cue cost, CPU p50 ms"] = round(1e3 * (cpu_p50 - float(np.percentile(off.timings["total CPU"], 50))),
@@ -212,14 +220,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2, help="BLAS / OpenCV threads (the target machine: 2 cores)")
     parser.add_argument("--parallel-views", type=int, choices=(0, 1), default=None,
                         help="rgb: perception.hand.parallel_views (default: the config's)")
+    parser.add_argument("--cues-off", default=",".join(CUES_OFF),
+                        help="rgb: the cues switched off one at a time after the default run (comma-separated, "
+                             "or 'none')")
     args = parser.parse_args(argv)
     stages = [s.strip() for s in args.stages.split(",") if s.strip()]
     unknown = [s for s in stages if s not in SECTIONS]
-    if unknown or args.repeats < 1 or args.warmup < 0:
+    cues = tuple(c.strip() for c in args.cues_off.split(",") if c.strip() and c.strip() != "none")
+    bad_cues = [c for c in cues if c not in CUES_OFF]
+    if unknown or bad_cues or args.repeats < 1 or args.warmup < 0:
         parser.print_usage(sys.stderr)
         print(f"error: unknown stages {unknown} (allowed: {list(SECTIONS)})" if unknown
+              else f"error: unknown cues {bad_cues} (allowed: {list(CUES_OFF)} or none)" if bad_cues
               else "error: --repeats must be >= 1 and --warmup >= 0", file=sys.stderr)
         return 2
+    global CUES
+    CUES = cues
     # Thread counts must be set before numpy loads its BLAS.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, str(args.threads))
@@ -230,9 +246,39 @@ def main(argv: list[str] | None = None) -> int:
     PARALLEL_VIEWS = None if args.parallel_views is None else bool(args.parallel_views)
     logging.basicConfig(level=logging.WARNING)
     for section in stages:
-        for label, result in SECTIONS[section](args.repeats, args.warmup).items():
+        results = SECTIONS[section](args.repeats, args.warmup)
+        for label, result in results.items():
             report(label, result)
+        if section == "rgb":
+            summary_rgb(results)
     return 0
+
+
+def summary_rgb(results: dict[str, SectionResult]) -> None:
+    """The whole chain against the target, and each cue's cost (its own stage where it has one, and
+    the default's CPU p50 less the CPU p50 with the cue off)."""
+    import numpy as np
+
+    label, default = next(iter(results.items()))
+
+    def p(key: str, q: float, res: SectionResult = default) -> float:
+        return float(np.percentile(np.asarray(res.timings[key]) * 1e3, q))
+
+    cpu, wall = p("total CPU", 50), p("total", 50)
+    print(f"\n[rgb summary] whole RGB chain, all cues on ({label}), load average "
+          f"{default.counts['load average (1 min) before / after']}:")
+    print(f"  CPU  p50 {cpu:.1f} ms, p95 {p('total CPU', 95):.1f} ms  (target p50 <= {TARGET_MS:.0f} ms: "
+          f"{'met' if cpu <= TARGET_MS else 'NOT met'})")
+    print(f"  wall p50 {wall:.1f} ms, p95 {p('total', 95):.1f} ms  (target p50 <= {TARGET_MS:.0f} ms: "
+          f"{'met' if wall <= TARGET_MS else 'NOT met'}; on a shared machine wall includes waiting for a core)")
+    print(f"  {'cue':<16} {'own stage p50 / p95 ms':>24} {'CPU p50 with it off, ms':>25} {'cost (CPU p50 diff) ms':>23}")
+    for key in CUES_OFF:
+        stage = CUE_STAGE.get(key)
+        own = f"{p(stage, 50):.2f} / {p(stage, 95):.2f}" if stage else "-"
+        off = results.get(f"rgb, {key} off")
+        off_cpu = f"{p('total CPU', 50, off):.1f}" if off else "(not run)"
+        cost = f"{off.counts['cue cost, CPU p50 ms']:.1f}" if off else "-"
+        print(f"  {key:<16} {own:>24} {off_cpu:>25} {cost:>23}")
 
 
 if __name__ == "__main__":
