@@ -90,7 +90,7 @@ perception:
     epipolar_crops_per_frame: 3  # crops along the epipolar line of a hand another view sees (count)
     epipolar_depth_m: [0.3, 3.0] # depths searched along that line, from the seeing camera (m)
     search_every_frames: 1       # while a lost hand's crop is kept, the wide search every n frames (count)
-    parallel_views: false        # each view's hand on its own thread, the views at once (bool; README)
+    parallel_views: true         # each view's hand and person map on its own thread, the views at once (bool; README)
     finger_width_ratio: 0.22     # finger capsule width, in palm widths (x)
     thumb_width_ratio: 0.26      # thumb capsule width, in palm widths (x)
     palm_margin_ratio: 0.05      # palm polygon margin, in palm widths (x)

@@ -101,10 +101,10 @@ class HandConfig(Section):
     # epipolar crops) runs every this many frames; the crop itself is tried every frame. 2 halves a
     # lost frame's cost but finds a hand that jumped later (README: RGB perception latency).
     search_every_frames: int = Field(default=1, ge=1, le=30)
-    # Each view's hand (MediaPipe, silhouette, PnP) on its own thread, the views at once (MediaPipe
-    # releases the GIL while its graph runs). Off: on the shared 2-core machine it gave no clear
-    # gain (README: RGB perception latency); measure it on the cell's own PC.
-    parallel_views: bool = False
+    # Each view's hand (MediaPipe, silhouette, PnP) and person map on its own thread, the views at
+    # once (MediaPipe releases the GIL while its graphs run): wall p50 41-42 against 53-66 ms one
+    # after the other on the 2-core machine, for 2-3 ms more CPU (README: RGB perception latency).
+    parallel_views: bool = True
 
     @model_validator(mode="after")
     def _depths(self) -> "HandConfig":

@@ -136,7 +136,10 @@ class RGBObserver(Observer):
     def warm_up(self, names: Sequence[str]) -> None:
         """Load every view's models now (raises ``NotAvailableError`` for a missing backend at start)."""
         for n in names:
-            self._detectors(n)
+            if self._parallel(len(names)):  # built on the view's thread, which runs them
+                self._view_pool(n).submit(self._detectors, n).result()
+            else:
+                self._detectors(n)
         if self._person_on():
             # Only check that the model is there: the selfie graph is built on the thread that runs it
             # (built on the main thread and run on the perception worker, it crashed the process).
@@ -222,18 +225,25 @@ class RGBObserver(Observer):
         """Every view's hand, the views at once on their own threads where ``hand.parallel_views``
         (each stage's time is then the slowest view's). Blocks until all are done; re-raises."""
         pairs = list(zip(frame.frames, frame.calibrations))
-        if not self.cfg.hand.parallel_views or len(pairs) < 2:
+        if not self._parallel(len(pairs)):
             return [self._hand_view(f, c, t, i) for i, (f, c) in enumerate(pairs)]
         per_view = [dict.fromkeys(STAGES, 0.0) for _ in pairs]
         futures = []
         for i, ((f, c), tv) in enumerate(zip(pairs, per_view)):
-            if c.name not in self._view_threads:
-                self._view_threads[c.name] = ThreadPoolExecutor(1, thread_name_prefix=f"hand-{c.name}")
-            futures.append(self._view_threads[c.name].submit(self._hand_view, f, c, tv, i))
+            futures.append(self._view_pool(c.name).submit(self._hand_view, f, c, tv, i))
         details = [fut.result() for fut in futures]
         for stage in STAGES:
             t[stage] += max(tv[stage] for tv in per_view)
         return details
+
+    def _parallel(self, views: int) -> bool:
+        return self.cfg.hand.parallel_views and views >= 2
+
+    def _view_pool(self, name: str) -> ThreadPoolExecutor:
+        """The view's own thread (``hand.parallel_views``): its MediaPipe graphs are built and run there."""
+        if name not in self._view_threads:
+            self._view_threads[name] = ThreadPoolExecutor(1, thread_name_prefix=f"hand-{name}")
+        return self._view_threads[name]
 
     def _hand_view(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float],
                    view_index: int) -> ViewDetails:
