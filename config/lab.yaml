@@ -77,7 +77,7 @@ perception:
     type: mediapipe              # mediapipe (models in the wheel)
     model_complexity: 0          # MediaPipe Hands model: 0 lite, 1 full
     min_detection_confidence: 0.5    # MediaPipe palm detection threshold (0-1)
-    min_tracking_confidence: 0.5     # MediaPipe landmark tracking threshold (0-1)
+    min_tracking_confidence: 0.5     # hand presence below which the tracked landmarks are dropped (0-1)
     max_hands: 1                 # hands to detect per view (count)
     prefer: any                  # which hand holds the object: any | left | right
     mirrored_input: false        # the images are mirrored (bool)

@@ -84,8 +84,10 @@ class HandConfig(Section):
     max_hands: int = Field(default=1, ge=1, le=4)
     prefer: Literal["any", "left", "right"] = "any"  # which hand, when several are seen
     mirrored_input: bool = False  # True only for selfie-style (horizontally flipped) images
-    # Crop search for small hands (~60 px at 1-2 m in 1280x720): track in a crop of crop_scale x the
-    # hand's size (at least min_crop_px); a lost hand keeps its crop for track_frames frames.
+    # Small hands (~60 px at 1-2 m in 1280x720): tracked by the landmark model on the region from the
+    # last landmarks (presence >= min_tracking_confidence); a hand the landmark model drops is looked
+    # for by the palm detector in a crop of crop_scale x its size (at least min_crop_px), which a lost
+    # hand keeps for track_frames frames.
     crop_scale: float = Field(default=3.0, ge=1.5, le=10)
     min_crop_px: int = Field(default=192, ge=64, le=2160)
     track_frames: int = Field(default=5, ge=0, le=300)
