@@ -54,6 +54,7 @@ class ViewDetails:
     candidates: tuple[Candidate, ...] = ()
     chosen: int | None = None
     person_prob: np.ndarray | None = None  # the person cue's map, computed beside the hand (same thread)
+    candidates_ready: bool = False  # the cue backend's candidates computed beside the hand
 
 
 def load_plate(path: str | Path, calib: CameraCalibration, key: str) -> np.ndarray:
@@ -262,6 +263,8 @@ class RGBObserver(Observer):
             t0 = time.perf_counter()
             det.person_prob = self._person(calib.name).prob(image, self._frames + view_index)
             t["person"] += time.perf_counter() - t0
+        if hand is not None and isinstance(self._objects.get(calib.name), CueObjects):
+            self._view_candidates(frame, calib, det, t, view_index)  # beside the other view's models
         return det
 
     def _with_hand(self, calib: CameraCalibration, hand: HandDetection | None, t: dict[str, float]) -> ViewDetails:
@@ -342,10 +345,8 @@ class RGBObserver(Observer):
                 out[i] = seg.segment(f.image, d.hand, d.hand_mask)
                 t["object mask"] += time.perf_counter() - t0
                 continue
-            cues = self._cues(f, c, d, t, i)
-            t0 = time.perf_counter()
-            d.candidates = tuple(seg.candidates(f.image, d.hand, d.hand_mask, cues))
-            t["object mask"] += time.perf_counter() - t0
+            if not d.candidates_ready:  # a hand found by the epipolar search, after the view's own turn
+                self._view_candidates(f, c, d, t, i)
             cue_views.append(i)
         if not cue_views:
             return out
@@ -364,6 +365,18 @@ class RGBObserver(Observer):
             seg.update_track(d.hand, cand if out[i] is not None else None)  # type: ignore[union-attr]
         t["stereo choice"] += time.perf_counter() - t0
         return out
+
+    def _view_candidates(self, frame: CameraFrame, calib: CameraCalibration, d: ViewDetails, t: dict[str, float],
+                         view_index: int) -> None:
+        """One view's object candidates (the cue backend): they need only this view (the tracked
+        position is updated after the stereo choice), so they run on the view's thread."""
+        seg = self._objects[calib.name]
+        assert isinstance(seg, CueObjects) and d.hand is not None and d.hand_mask is not None
+        cues = self._cues(frame, calib, d, t, view_index)
+        t0 = time.perf_counter()
+        d.candidates = tuple(seg.candidates(frame.image, d.hand, d.hand_mask, cues))
+        t["object mask"] += time.perf_counter() - t0
+        d.candidates_ready = True
 
     def _cues(self, frame: CameraFrame, calib: CameraCalibration, d: ViewDetails, t: dict[str, float],
               view_index: int) -> ViewCues:
