@@ -103,9 +103,10 @@ class HandConfig(Section):
     # epipolar crops) runs every this many frames; the crop itself is tried every frame. 2 halves a
     # lost frame's cost but finds a hand that jumped later (README: RGB perception latency).
     search_every_frames: int = Field(default=1, ge=1, le=30)
-    # Each view's hand (MediaPipe, silhouette, PnP) and person map on its own thread, the views at
-    # once (MediaPipe releases the GIL while its graphs run): wall p50 41-42 against 53-66 ms one
-    # after the other on the 2-core machine, for 2-3 ms more CPU (README: RGB perception latency).
+    # Each view's hand (MediaPipe, silhouette, PnP), person map and object candidates on its own
+    # thread, the views at once (MediaPipe releases the GIL while its graphs run): wall p50 41-42
+    # against 53-66 ms one after the other on the 2-core machine, for 2-3 ms more CPU (README: RGB
+    # perception latency).
     parallel_views: bool = True
 
     @model_validator(mode="after")

@@ -223,8 +223,9 @@ class RGBObserver(Observer):
                            valid=valid, T_base_wrist=fused, wrist_source=source)
 
     def _hand_views(self, frame: StereoFrame, t: dict[str, float]) -> list[ViewDetails]:
-        """Every view's hand, the views at once on their own threads where ``hand.parallel_views``
-        (each stage's time is then the slowest view's). Blocks until all are done; re-raises."""
+        """Every view's hand (and its person map and object candidates), the views at once on their
+        own threads where ``hand.parallel_views`` (each stage's time is then the slowest view's).
+        Blocks until all are done; re-raises."""
         pairs = list(zip(frame.frames, frame.calibrations))
         if not self._parallel(len(pairs)):
             return [self._hand_view(f, c, t, i) for i, (f, c) in enumerate(pairs)]
