@@ -81,6 +81,7 @@ perception:
     max_hands: 1                 # hands to detect per view (count)
     prefer: any                  # which hand holds the object: any | left | right
     mirrored_input: false        # the images are mirrored (bool)
+    track_region_scale: 2.3      # tracked landmark region, in the landmarks' extent (x; MediaPipe's 2.0)
     crop_scale: 3.0              # search crop around the last hand, in hand sizes (x)
     min_crop_px: 192             # smallest search crop side (px)
     track_frames: 5              # frames a crop search follows a lost hand (count)

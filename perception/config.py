@@ -88,6 +88,10 @@ class HandConfig(Section):
     # last landmarks (presence >= min_tracking_confidence); a hand the landmark model drops is looked
     # for by the palm detector in a crop of crop_scale x its size (at least min_crop_px), which a lost
     # hand keeps for track_frames frames.
+    # The tracked region's side in the landmarks' extent (MediaPipe's hand tracking: 2.0). 2.3 on the
+    # composite footage: a quarter of the drops, more valid pairs, higher IoU; 2.6 lost the hand's
+    # landmarks (README: RGB perception latency).
+    track_region_scale: float = Field(default=2.3, ge=1.5, le=3.0)
     crop_scale: float = Field(default=3.0, ge=1.5, le=10)
     min_crop_px: int = Field(default=192, ge=64, le=2160)
     track_frames: int = Field(default=5, ge=0, le=300)

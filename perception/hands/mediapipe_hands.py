@@ -4,7 +4,8 @@ A person 1-2 m from a 1280x720 camera shows a hand of ~60 px; MediaPipe's palm d
 whole frame at 192x192, where that hand is ~10 px and is missed. So:
 
 1. tracking: MediaPipe's landmark model alone, on the rotated square its hand tracking derives
-   from the last frame's landmarks, kept in full-image pixels (``perception.hands.landmark_roi``):
+   from the last frame's landmarks (``hand.track_region_scale`` times their extent; MediaPipe's own
+   2.0, 2.3 by default: README, RGB perception latency), kept in full-image pixels (``perception.hands.landmark_roi``):
    one model call per view per frame in the steady state, wherever the hand goes in the image.
    When the hand presence falls below ``min_tracking_confidence`` the same call is made once
    more on a square 1.3 times as big (the size MediaPipe cuts round a palm detection); only when
@@ -40,7 +41,7 @@ from perception.hands.landmark_roi import Roi, roi_from_landmarks
 log = logging.getLogger(__name__)
 
 Region = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), integer pixels
-RETRY_SCALE = 1.3  # a dropped hand's second landmark call: MediaPipe's palm-to-region scale 2.6 over its 2.0
+RETRY_SCALE = 1.3  # a dropped hand's second landmark call (MediaPipe's palm-to-region scale 2.6 over its 2.0)
 
 
 def _hands_module() -> Any:
@@ -157,7 +158,7 @@ class MediaPipeHands(HandDetector):
         side = max(self.cfg.min_crop_px, self.cfg.crop_scale * size)
         self._crop = square_region((x0 + x1) / 2, (y0 + y1) / 2, side, w, h)
         wide = searched is not None and max(searched[2] - searched[0], searched[3] - searched[1]) > 1.5 * side
-        self._region = None if wide else roi_from_landmarks(det.landmarks_px)
+        self._region = None if wide else roi_from_landmarks(det.landmarks_px, scale=self.cfg.track_region_scale)
 
     def detect_in(self, image: NDArray[np.uint8], regions: list[Region]) -> HandDetection | None:
         """Search only these regions (image mode); a hand found there is tracked from now on.
