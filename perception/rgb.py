@@ -17,6 +17,7 @@ hand-object pair in every view and the check passed.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -172,7 +173,7 @@ class RGBObserver(Observer):
         """The view's person map, on the thread its segmenter is built and run on (the view's thread
         with ``hand.parallel_views``, else this one). Blocks until done."""
         pool = self._view_threads.get(name)
-        if pool is None:
+        if pool is None or threading.current_thread().name.startswith(f"hand-{name}_"):  # already there
             return self._person(name).prob(image, turn)
         return pool.submit(lambda: self._person(name).prob(image, turn)).result()
 
@@ -258,13 +259,14 @@ class RGBObserver(Observer):
         hand = hands.detect(image)
         t["hand"] += time.perf_counter() - t0
         det = self._with_hand(calib, hand, t)
-        if hand is not None and self._person_on():
+        cue_view = isinstance(self._objects.get(calib.name), CueObjects)
+        if hand is not None and cue_view and self.cfg.object.cue_person:
             # On the view's own thread (hand.parallel_views): the selfie model runs beside the other
             # view's hand, and its graph is built and run on one thread.
             t0 = time.perf_counter()
             det.person_prob = self._person(calib.name).prob(image, self._frames + view_index)
             t["person"] += time.perf_counter() - t0
-        if hand is not None and isinstance(self._objects.get(calib.name), CueObjects):
+        if hand is not None and cue_view:
             self._view_candidates(frame, calib, det, t, view_index)  # beside the other view's models
         return det
 
