@@ -78,10 +78,11 @@ perception:
     type: mediapipe              # mediapipe (models in the wheel)
     model_complexity: 0          # MediaPipe Hands model: 0 lite, 1 full
     min_detection_confidence: 0.5    # MediaPipe palm detection threshold (0-1)
-    min_tracking_confidence: 0.5     # MediaPipe landmark tracking threshold (0-1)
+    min_tracking_confidence: 0.5     # hand presence below which the tracked landmarks are dropped (0-1)
     max_hands: 1                 # hands to detect per view (count)
     prefer: any                  # which hand holds the object: any | left | right
     mirrored_input: false        # the images are mirrored (bool)
+    track_region_scale: 2.3      # tracked landmark region, in the landmarks' extent (x; MediaPipe's 2.0)
     crop_scale: 3.0              # search crop around the last hand, in hand sizes (x)
     min_crop_px: 192             # smallest search crop side (px)
     track_frames: 5              # frames a crop search follows a lost hand (count)
@@ -91,7 +92,7 @@ perception:
     epipolar_crops_per_frame: 3  # crops along the epipolar line of a hand another view sees (count)
     epipolar_depth_m: [0.3, 3.0] # depths searched along that line, from the seeing camera (m)
     search_every_frames: 1       # while a lost hand's crop is kept, the wide search every n frames (count)
-    parallel_views: false        # each view's hand on its own thread, the views at once (bool; README)
+    parallel_views: true         # each view's hand and person map on its own thread, the views at once (bool; README)
     finger_width_ratio: 0.22     # finger capsule width, in palm widths (x)
     thumb_width_ratio: 0.26      # thumb capsule width, in palm widths (x)
     palm_margin_ratio: 0.05      # palm polygon margin, in palm widths (x)

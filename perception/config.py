@@ -84,8 +84,14 @@ class HandConfig(Section):
     max_hands: int = Field(default=1, ge=1, le=4)
     prefer: Literal["any", "left", "right"] = "any"  # which hand, when several are seen
     mirrored_input: bool = False  # True only for selfie-style (horizontally flipped) images
-    # Crop search for small hands (~60 px at 1-2 m in 1280x720): track in a crop of crop_scale x the
-    # hand's size (at least min_crop_px); a lost hand keeps its crop for track_frames frames.
+    # Small hands (~60 px at 1-2 m in 1280x720): tracked by the landmark model on the region from the
+    # last landmarks (presence >= min_tracking_confidence); a hand the landmark model drops is looked
+    # for by the palm detector in a crop of crop_scale x its size (at least min_crop_px), which a lost
+    # hand keeps for track_frames frames.
+    # The tracked region's side in the landmarks' extent (MediaPipe's hand tracking: 2.0). 2.3 on the
+    # composite footage: a quarter of the drops, more valid pairs, higher IoU; 2.6 lost the hand's
+    # landmarks (README: RGB perception latency).
+    track_region_scale: float = Field(default=2.3, ge=1.5, le=3.0)
     crop_scale: float = Field(default=3.0, ge=1.5, le=10)
     min_crop_px: int = Field(default=192, ge=64, le=2160)
     track_frames: int = Field(default=5, ge=0, le=300)
@@ -101,10 +107,11 @@ class HandConfig(Section):
     # epipolar crops) runs every this many frames; the crop itself is tried every frame. 2 halves a
     # lost frame's cost but finds a hand that jumped later (README: RGB perception latency).
     search_every_frames: int = Field(default=1, ge=1, le=30)
-    # Each view's hand (MediaPipe, silhouette, PnP) on its own thread, the views at once (MediaPipe
-    # releases the GIL while its graph runs). Off: on the shared 2-core machine it gave no clear
-    # gain (README: RGB perception latency); measure it on the cell's own PC.
-    parallel_views: bool = False
+    # Each view's hand (MediaPipe, silhouette, PnP), person map and object candidates on its own
+    # thread, the views at once (MediaPipe releases the GIL while its graphs run): wall p50 41-42
+    # against 53-66 ms one after the other on the 2-core machine, for 2-3 ms more CPU (README: RGB
+    # perception latency).
+    parallel_views: bool = True
 
     @model_validator(mode="after")
     def _depths(self) -> "HandConfig":

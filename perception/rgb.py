@@ -17,6 +17,7 @@ hand-object pair in every view and the check passed.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -53,6 +54,8 @@ class ViewDetails:
     hand_mask: np.ndarray | None = None
     candidates: tuple[Candidate, ...] = ()
     chosen: int | None = None
+    person_prob: np.ndarray | None = None  # the person cue's map, computed beside the hand (same thread)
+    candidates_ready: bool = False  # the cue backend's candidates computed beside the hand
 
 
 def load_plate(path: str | Path, calib: CameraCalibration, key: str) -> np.ndarray:
@@ -75,6 +78,16 @@ def _centroid_in_box(view: ViewObservation) -> tuple[float, float] | None:
     x0, y0, x1, y1 = (int(v) for v in view.object_box)
     c = mask_centroid(view.object_mask[y0:y1 + 1, x0:x1 + 1])
     return (c[0] + x0, c[1] + y0) if c is not None else None
+
+
+def _without(hand_mask: np.ndarray, obj: ObjectDetection) -> np.ndarray:
+    """The hand mask less the object's, changed inside the object's box only (the object mask is
+    empty outside it; two full-image mask operations per view cost about a millisecond)."""
+    out = hand_mask.copy()
+    x0, y0, x1, y1 = (int(v) for v in obj.box)
+    window = (slice(max(y0, 0), y1 + 1), slice(max(x0, 0), x1 + 1))
+    out[window] &= ~obj.mask[window]
+    return out
 
 
 class RGBObserver(Observer):
@@ -107,6 +120,7 @@ class RGBObserver(Observer):
         self.robot_in_view = robot_in_view
         self._T_base_tcp: Mat4 | None = None
         self._epi_turn: dict[str, int] = {}
+        self._frames = 0  # frames observed (the views' person maps take turns by it)
         # One thread per view for its hand (hand.parallel_views): a view's MediaPipe graphs are built
         # and run on that thread, and the views run at once.
         self._view_threads: dict[str, ThreadPoolExecutor] = {}
@@ -124,7 +138,10 @@ class RGBObserver(Observer):
     def warm_up(self, names: Sequence[str]) -> None:
         """Load every view's models now (raises ``NotAvailableError`` for a missing backend at start)."""
         for n in names:
-            self._detectors(n)
+            if self._parallel(len(names)):  # built on the view's thread, which runs them
+                self._view_pool(n).submit(self._detectors, n).result()
+            else:
+                self._detectors(n)
         if self._person_on():
             # Only check that the model is there: the selfie graph is built on the thread that runs it
             # (built on the main thread and run on the perception worker, it crashed the process).
@@ -149,8 +166,16 @@ class RGBObserver(Observer):
         if name not in self._persons:
             from perception.objects.person import PersonSegmenter
 
-            self._persons[name] = PersonSegmenter(self.cfg.object.person_every_frames, phase=len(self._persons))
+            self._persons[name] = PersonSegmenter(self.cfg.object.person_every_frames)
         return self._persons[name]
+
+    def _person_prob(self, name: str, image: np.ndarray, turn: int) -> np.ndarray:
+        """The view's person map, on the thread its segmenter is built and run on (the view's thread
+        with ``hand.parallel_views``, else this one). Blocks until done."""
+        pool = self._view_threads.get(name)
+        if pool is None or threading.current_thread().name.startswith(f"hand-{name}_"):  # already there
+            return self._person(name).prob(image, turn)
+        return pool.submit(lambda: self._person(name).prob(image, turn)).result()
 
     def _plate(self, calib: CameraCalibration) -> np.ndarray | None:
         if calib.name not in self._plates:
@@ -177,7 +202,7 @@ class RGBObserver(Observer):
                 views.append(ViewObservation(camera=d.camera))
                 continue
             rejected = dis is not None and dis > self.cfg.hand.max_wrist_disagreement_m
-            hand_mask = d.hand_mask & ~obj.mask if obj is not None else d.hand_mask  # the two never overlap
+            hand_mask = _without(d.hand_mask, obj) if obj is not None else d.hand_mask  # the two never overlap
             views.append(ViewObservation(camera=d.camera, hand_box=d.hand.box, object_box=obj.box if obj else None,
                                          hand_mask=hand_mask, object_mask=obj.mask if obj else None,
                                          T_base_wrist=None if rejected else d.wrist_pnp,
@@ -191,6 +216,7 @@ class RGBObserver(Observer):
         t["triangulation"] += time.perf_counter() - t0
         valid = bool(views) and all(v.has_pair for v in views) and tri.valid
         self.timings_s = t
+        self._frames += 1
         self.details = details
         return Observation(frame_index=frame.index, t_s=frame.t_s, views=tuple(views),
                            object_centroid_base=tri.point_base,
@@ -198,23 +224,32 @@ class RGBObserver(Observer):
                            valid=valid, T_base_wrist=fused, wrist_source=source)
 
     def _hand_views(self, frame: StereoFrame, t: dict[str, float]) -> list[ViewDetails]:
-        """Every view's hand, the views at once on their own threads where ``hand.parallel_views``
-        (each stage's time is then the slowest view's). Blocks until all are done; re-raises."""
+        """Every view's hand (and its person map and object candidates), the views at once on their
+        own threads where ``hand.parallel_views`` (each stage's time is then the slowest view's).
+        Blocks until all are done; re-raises."""
         pairs = list(zip(frame.frames, frame.calibrations))
-        if not self.cfg.hand.parallel_views or len(pairs) < 2:
-            return [self._hand_view(f, c, t) for f, c in pairs]
+        if not self._parallel(len(pairs)):
+            return [self._hand_view(f, c, t, i) for i, (f, c) in enumerate(pairs)]
         per_view = [dict.fromkeys(STAGES, 0.0) for _ in pairs]
         futures = []
-        for (f, c), tv in zip(pairs, per_view):
-            if c.name not in self._view_threads:
-                self._view_threads[c.name] = ThreadPoolExecutor(1, thread_name_prefix=f"hand-{c.name}")
-            futures.append(self._view_threads[c.name].submit(self._hand_view, f, c, tv))
+        for i, ((f, c), tv) in enumerate(zip(pairs, per_view)):
+            futures.append(self._view_pool(c.name).submit(self._hand_view, f, c, tv, i))
         details = [fut.result() for fut in futures]
         for stage in STAGES:
             t[stage] += max(tv[stage] for tv in per_view)
         return details
 
-    def _hand_view(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float]) -> ViewDetails:
+    def _parallel(self, views: int) -> bool:
+        return self.cfg.hand.parallel_views and views >= 2
+
+    def _view_pool(self, name: str) -> ThreadPoolExecutor:
+        """The view's own thread (``hand.parallel_views``): its MediaPipe graphs are built and run there."""
+        if name not in self._view_threads:
+            self._view_threads[name] = ThreadPoolExecutor(1, thread_name_prefix=f"hand-{name}")
+        return self._view_threads[name]
+
+    def _hand_view(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float],
+                   view_index: int) -> ViewDetails:
         image = frame.image
         if image.ndim != 3 or image.shape[:2] != (calib.height, calib.width):
             raise InputError(f"camera {calib.name}: image is {image.shape[1]}x{image.shape[0]} but its calibration "
@@ -223,7 +258,17 @@ class RGBObserver(Observer):
         t0 = time.perf_counter()
         hand = hands.detect(image)
         t["hand"] += time.perf_counter() - t0
-        return self._with_hand(calib, hand, t)
+        det = self._with_hand(calib, hand, t)
+        cue_view = isinstance(self._objects.get(calib.name), CueObjects)
+        if hand is not None and cue_view and self.cfg.object.cue_person:
+            # On the view's own thread (hand.parallel_views): the selfie model runs beside the other
+            # view's hand, and its graph is built and run on one thread.
+            t0 = time.perf_counter()
+            det.person_prob = self._person(calib.name).prob(image, self._frames + view_index)
+            t["person"] += time.perf_counter() - t0
+        if hand is not None and cue_view:
+            self._view_candidates(frame, calib, det, t, view_index)  # beside the other view's models
+        return det
 
     def _with_hand(self, calib: CameraCalibration, hand: HandDetection | None, t: dict[str, float]) -> ViewDetails:
         t0 = time.perf_counter()
@@ -303,10 +348,8 @@ class RGBObserver(Observer):
                 out[i] = seg.segment(f.image, d.hand, d.hand_mask)
                 t["object mask"] += time.perf_counter() - t0
                 continue
-            cues = self._cues(f, c, t)
-            t0 = time.perf_counter()
-            d.candidates = tuple(seg.candidates(f.image, d.hand, d.hand_mask, cues))
-            t["object mask"] += time.perf_counter() - t0
+            if not d.candidates_ready:  # a hand found by the epipolar search, after the view's own turn
+                self._view_candidates(f, c, d, t, i)
             cue_views.append(i)
         if not cue_views:
             return out
@@ -326,15 +369,30 @@ class RGBObserver(Observer):
         t["stereo choice"] += time.perf_counter() - t0
         return out
 
-    def _cues(self, frame: CameraFrame, calib: CameraCalibration, t: dict[str, float]) -> ViewCues:
+    def _view_candidates(self, frame: CameraFrame, calib: CameraCalibration, d: ViewDetails, t: dict[str, float],
+                         view_index: int) -> None:
+        """One view's object candidates (the cue backend): they need only this view (the tracked
+        position is updated after the stereo choice), so they run on the view's thread."""
+        seg = self._objects[calib.name]
+        assert isinstance(seg, CueObjects) and d.hand is not None and d.hand_mask is not None
+        cues = self._cues(frame, calib, d, t, view_index)
+        t0 = time.perf_counter()
+        d.candidates = tuple(seg.candidates(frame.image, d.hand, d.hand_mask, cues))
+        t["object mask"] += time.perf_counter() - t0
+        d.candidates_ready = True
+
+    def _cues(self, frame: CameraFrame, calib: CameraCalibration, d: ViewDetails, t: dict[str, float],
+              view_index: int) -> ViewCues:
         cues = ViewCues(image_size=(calib.width, calib.height))
         ocfg = self.cfg.object
         if ocfg.cue_background:
             cues.background = self._plate(calib)
         if ocfg.cue_person:
-            t0 = time.perf_counter()
-            cues.person_prob = self._person(calib.name).prob(frame.image)
-            t["person"] += time.perf_counter() - t0
+            if d.person_prob is None:  # a hand found by the epipolar search, after the view's own turn
+                t0 = time.perf_counter()
+                d.person_prob = self._person_prob(calib.name, frame.image, self._frames + view_index)
+                t["person"] += time.perf_counter() - t0
+            cues.person_prob = d.person_prob
         if ocfg.cue_robot and self.robot_in_view and self._T_base_tcp is not None:
             from perception.objects.robot_mask import gripper_mask
 
