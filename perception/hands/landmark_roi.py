@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.errors import NotAvailableError
+from core.errors import NotAvailableError
 
 log = logging.getLogger(__name__)
 
