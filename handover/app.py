@@ -31,25 +31,14 @@ from handover.latest import Latest
 from handover.records import RunRecords, TrialRecord
 from handover.scene import Scene, TrialMetrics, TrialSetup
 from handover.scores import score_trial
-from handover.types import CameraFrame, HandoverTarget, StereoFrame
+from handover.types import HandoverTarget, StereoFrame
 from perception.cameras.base import Camera
-from perception.cameras.sync import StereoSync
-from perception.cameras.sync_health import SyncMonitor
-from perception.cameras.thread import CameraThread
+from perception.cameras.stream import Backpressure, CameraStream
 from perception.pipeline import PerceptionWorker, Perceiver
 
 log = logging.getLogger(__name__)
 
 FAULT_POLL_S = 0.1
-LOSSLESS_POLL_S = 0.002
-
-
-@dataclass(frozen=True)
-class EndOfStreamMarker:
-    """Queued after a recording's last frame in lossless runs (``error``: it ended on a bad frame)."""
-
-    camera: str
-    error: BaseException | None = None
 
 
 def camera_reason(name: str, error: BaseException | str) -> str:
@@ -135,21 +124,15 @@ class Runtime:
         self.clock = clock
         self.frames: Latest[StereoFrame] = Latest("stereo_frames")
         self.targets: Latest[HandoverTarget] = Latest("targets")
-        self.sync = StereoSync([c.calibration for c in cell.cameras], cfg.cameras.sync_tolerance_s)
-        # Views that never pair are reported as such, not as a scene without a hand-object pair.
-        self.sync_monitor = SyncMonitor([c.name for c in cell.cameras], cfg.cameras.sync_tolerance_s,
-                                        on_change=lambda problem: self.records.event("camera_sync", problem=problem))
-        self._camera_threads: list[CameraThread] = []
+        self.stream: CameraStream | None = None  # made by _start, once the perception worker exists
         self._worker: PerceptionWorker | None = None
         self._gripper_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="gripper")
         self._stop = asyncio.Event()
         self._stop_reason = ""
         self._shutting_down = False
-        self._pending: list[asyncio.Task[None]] = []  # strong references to fire-and-forget tasks
         self._camera_error: BaseException | None = None
         # A component failure that ends the run (the perception worker's); raised once the arm holds.
         self._fault: BaseException | None = None
-        self._frame_queue: asyncio.Queue[CameraFrame | EndOfStreamMarker] = asyncio.Queue(maxsize=64)
 
     # ---------------------------------------------------------------- lifecycle
     def request_stop(self, reason: str) -> None:
@@ -165,37 +148,25 @@ class Runtime:
         # The arm first: without a control thread nothing else is worth starting.
         await asyncio.to_thread(cell.arm.start)
         await loop.run_in_executor(self._gripper_pool, cell.gripper.activate)
-        for cam in cell.cameras:
-            await asyncio.to_thread(cam.open)
-
-        def on_frame(frame: CameraFrame) -> None:
-            if not self.lossless:
-                loop.call_soon_threadsafe(self._enqueue, frame)
-                return
-            # Lossless (dry runs): the camera thread waits for room, so a recording is read no
-            # faster than the chain processes it; a stop request ends the wait.
-            fut = asyncio.run_coroutine_threadsafe(self._frame_queue.put(frame), loop)
-            while not self._shutting_down:
-                try:
-                    fut.result(timeout=0.2)
-                    return
-                except concurrent.futures.TimeoutError:
-                    continue
-            fut.cancel()
-
-        def on_end(name: str, error: BaseException | None) -> None:
-            loop.call_soon_threadsafe(self._camera_ended, name, error)
-
-        for cam in cell.cameras:
-            th = CameraThread(cam, on_frame, timeout_s=self.cfg.cameras.frame_timeout_s, on_end=on_end)
-            th.start()
-            self._camera_threads.append(th)
-        self._worker = PerceptionWorker(cell.perceiver, self.frames, self.targets,
-                                        lambda: cell.arm.state().T_base_tcp, clock=self.clock,
-                                        on_result=self._on_result if self.frame_hooks else None,
-                                        on_error=lambda exc: _call_soon(loop, self._worker_failed, exc),
-                                        hand_points=cell.arm.set_hand_points)
-        self._worker.start()
+        self._worker = worker = PerceptionWorker(
+            cell.perceiver, self.frames, self.targets, lambda: cell.arm.state().T_base_tcp, clock=self.clock,
+            on_result=self._on_result if self.frame_hooks else None,
+            on_error=lambda exc: _call_soon(loop, self._worker_failed, exc), hand_points=cell.arm.set_hand_points)
+        # Lossless: every stereo frame is processed - the stream waits for the worker to take each
+        # one, and to finish the last before it reports the end of the recording.
+        backpressure = Backpressure(
+            taken=lambda: worker.error is not None or worker.taken_seq >= self.frames.seq,
+            drained=lambda: worker.error is not None or worker.processed >= worker.taken_count)
+        self.stream = CameraStream(
+            cell.cameras, sync_tolerance_s=self.cfg.cameras.sync_tolerance_s,
+            frame_timeout_s=self.cfg.cameras.frame_timeout_s,
+            on_stereo=lambda stereo: self.frames.put(stereo, stereo.t_s),
+            on_end=lambda name, error: _call_soon(loop, self._camera_ended, name, error),
+            lossless=self.lossless, backpressure=backpressure if self.lossless else None,
+            on_sync_change=lambda problem: self.records.event("camera_sync", problem=problem))
+        worker.start()
+        await asyncio.to_thread(self.stream.open)
+        self.stream.start()
 
     def _on_result(self, frame: StereoFrame, target: HandoverTarget) -> None:
         state = self._task.state if self._task is not None else "idle"
@@ -211,55 +182,16 @@ class Runtime:
             self._fault = _as_fault(exc)
             self.request_stop(str(self._fault))
 
-    def _enqueue(self, frame: CameraFrame) -> None:
-        try:
-            self._frame_queue.put_nowait(frame)
-        except asyncio.QueueFull:  # the loop is behind: drop the oldest, never block a camera
-            self._frame_queue.get_nowait()
-            self._frame_queue.put_nowait(frame)
-            self.sync.unmatched += 1
-
-    def _camera_ended(self, name: str, error: BaseException | None) -> None:
-        if self._shutting_down:
+    def _camera_ended(self, name: str | None, error: BaseException | None) -> None:
+        """The stream ended (on the event loop): a camera failed, or its recording ended."""
+        if self._shutting_down or self._stop.is_set():
             return
-        if self._stop.is_set():
-            return
-        if self.lossless:
-            # Drain first: the sync loop stops the run once every frame before this one is processed
-            # (a bad frame of a strict dry run keeps every frame before it).
-            marker = EndOfStreamMarker(name, error)
-            self._pending.append(asyncio.get_running_loop().create_task(self._frame_queue.put(marker)))
-        elif error is not None and self._camera_error is None:
-            self._camera_error = error
-            self.request_stop(camera_reason(name, error))
-        elif error is None:
+        if error is None:
             self.request_stop(f"camera {name}: end of stream")
-
-    async def _sync_loop(self) -> None:
-        ended: set[str] = set()
-        while True:
-            frame = await self._frame_queue.get()
-            if isinstance(frame, EndOfStreamMarker):
-                ended.add(frame.camera)
-                if frame.error is not None or len(ended) == len(self.cell.cameras):
-                    worker = self._worker
-                    while worker is not None and worker.processed < worker.taken_count and worker.error is None:
-                        await asyncio.sleep(LOSSLESS_POLL_S)
-                    if frame.error is not None and self._camera_error is None:
-                        self._camera_error = frame.error
-                        self.request_stop(camera_reason(frame.camera, frame.error))
-                    else:
-                        self.request_stop(f"camera {frame.camera}: end of stream")
-                continue
-            self.sync_monitor.frame(frame)
-            stereo = self.sync.push(frame)
-            if stereo is not None:
-                self.sync_monitor.paired(stereo)
-                self.frames.put(stereo, stereo.t_s)
-                if self.lossless and self._worker is not None:
-                    # Every stereo frame is processed: wait for the worker to take this one.
-                    while self._worker.taken_seq < self.frames.seq and self._worker.error is None:
-                        await asyncio.sleep(LOSSLESS_POLL_S)
+            return
+        if self._camera_error is None:
+            self._camera_error = error
+        self.request_stop(camera_reason(name, error) if name is not None else f"the camera stream failed: {error}")
 
     async def _fault_watch(self) -> None:
         """Ends when a component failed (the worker's callback sets ``_fault`` at once; this poll
@@ -279,13 +211,13 @@ class Runtime:
         except Exception:
             log.exception("stopping the arm failed")
         self.records.event("arm_stopped", stats=cell.arm.stats())
-        for th in self._camera_threads:
-            th.stop()
+        if self.stream is not None:
+            self.stream.stop()
         self.frames.close()
         if self._worker is not None:
             self._worker.stop()
-        for cam in cell.cameras:
-            cam.close()
+        if self.stream is not None:
+            self.stream.close()
         for hook in self.close_hooks:
             try:
                 hook()
@@ -312,12 +244,11 @@ class Runtime:
         code = ExitCode.OK
         try:
             await self._start()
-            helpers = [asyncio.create_task(self._sync_loop(), name="stereo-sync"),
-                       asyncio.create_task(self._fault_watch(), name="fault-watch")]
+            helpers = [asyncio.create_task(self._fault_watch(), name="fault-watch")]
             for i in range(self.first_trial, self.first_trial + self.cfg.run.trials):
                 if self._stop.is_set():
                     break
-                result = await self._run_one(i, helpers[1])
+                result = await self._run_one(i, helpers[0])
                 if result is None:
                     break
                 outcome, record = result
@@ -356,9 +287,7 @@ class Runtime:
                         signal.signal(sig, previous[sig])
                 except (NotImplementedError, RuntimeError, ValueError):
                     pass
-            self.records.extra["cameras"] = {"stereo_frames": self.sync.paired, "unmatched_frames": self.sync.unmatched,
-                                             "frames_per_camera": {t.camera.name: t.frames for t in self._camera_threads},
-                                             "sync_problem": self.sync_monitor.worst_problem}
+            self.records.extra["cameras"] = self.stream.stats() if self.stream is not None else {}
             self.records.extra["perception"] = self._worker.stats() if self._worker else {}
             self.records.extra["control"] = self.cell.arm.stats()
             self.records.extra["stopped_by"] = self._stop_reason
@@ -379,7 +308,7 @@ class Runtime:
         self.records.event("trial_started", trial=index, **(setup.__dict__ if setup else {}))
         task = HandoverTask(cfg=self.cfg.task, arm=self.cell.arm, gripper=self.cell.gripper, targets=self.targets,
                             records=self.records, clock=self.clock, gripper_executor=self._gripper_pool,
-                            perception_problem=lambda: self.sync_monitor.problem)
+                            perception_problem=lambda: self.stream.problem if self.stream else None)
         self._task = task
         trial = asyncio.create_task(task.run_trial(), name=f"trial-{index}")
         stopper = asyncio.create_task(self._stop.wait())
@@ -447,11 +376,11 @@ class Runtime:
         )
 
 
-def _call_soon(loop: asyncio.AbstractEventLoop, fn: Callable[[BaseException], None], exc: BaseException) -> None:
-    """Hand ``fn(exc)`` to the event loop from another thread; a loop already closed misses nothing
-    (the run is over, and the fault watch's poll reports what it finds)."""
+def _call_soon(loop: asyncio.AbstractEventLoop, fn: Callable[..., None], *args: Any) -> None:
+    """Hand ``fn(*args)`` to the event loop from another thread; a loop already closed misses
+    nothing (the run is over, and the fault watch's poll reports what it finds)."""
     try:
-        loop.call_soon_threadsafe(fn, exc)
+        loop.call_soon_threadsafe(fn, *args)
     except RuntimeError:
         pass
 

@@ -6,7 +6,6 @@ The folder format is described in ``perception.cameras.recording``, which reads 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -20,7 +19,7 @@ import yaml
 
 from control.errors import HardwareError
 from handover.errors import InputError
-from handover.types import CameraCalibration, CameraFrame, StereoFrame
+from handover.types import CameraCalibration, StereoFrame
 from perception.cameras.base import Camera
 
 log = logging.getLogger(__name__)
@@ -137,12 +136,12 @@ def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, cameras:
     """Record every configured camera, synchronised, with its calibration into a recording folder.
 
     ``cfg``: the ``HandoverConfig`` (or its ``CamerasConfig``); ``cameras`` overrides the ones it
-    would build. Runs for ``seconds`` (None: until ``stop`` is set or Ctrl-C), or until a recording
-    source ends. What was written is always closed and readable; a camera fault is re-raised as
-    ``HardwareError`` after that.
+    would build (the simulated cell's come from its world: ``handover record`` passes them). Blocks
+    for ``seconds`` (None: until ``stop`` is set or Ctrl-C), or until a recording source ends. What
+    was written is always closed and readable; a camera fault is re-raised as ``HardwareError``
+    after that.
     """
-    from perception.cameras.sync import StereoSync
-    from perception.cameras.thread import CameraThread
+    from perception.cameras.stream import CameraStream
 
     cams_cfg = getattr(cfg, "cameras", cfg)
     if seconds is not None and seconds <= 0:
@@ -155,66 +154,43 @@ def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, cameras:
     depth = any(getattr(v, "depth", False) for v in getattr(cams_cfg, "views", []))
     writer = RecordingWriter(out_dir, [c.calibration for c in cameras], fps,
                              fmt=getattr(cams_cfg, "record_format", "mp4"), depth=depth)
-    sync = StereoSync([c.calibration for c in cameras], cams_cfg.sync_tolerance_s)
-    frames: queue.Queue[CameraFrame | tuple[str, BaseException | None]] = queue.Queue(maxsize=256)
-    threads: list[CameraThread] = []
-    opened: list[Camera] = []
     stop = stop or threading.Event()
+    ended = threading.Event()
+    end: list[tuple[str | None, BaseException | None]] = []
+
+    def on_end(camera: str | None, error: BaseException | None) -> None:
+        end.append((camera, error))
+        ended.set()
+
+    # Lossless: every paired frame is written (the writer runs on the stream's sync thread, so a
+    # camera is read no faster than its frames are written).
+    stream = CameraStream(cameras, sync_tolerance_s=cams_cfg.sync_tolerance_s,
+                          frame_timeout_s=cams_cfg.frame_timeout_s, on_stereo=writer.write, on_end=on_end,
+                          lossless=True)
     summary = RecordSummary(Path(out_dir), 0, 0.0, 0)
-    error: BaseException | None = None
     t_start = clock()
     try:
-        for cam in cameras:
-            cam.open()
-            opened.append(cam)
-        for cam in cameras:
-            th = CameraThread(cam, frames.put, timeout_s=cams_cfg.frame_timeout_s,
-                              on_end=lambda name, err: frames.put((name, err)))
-            th.start()
-            threads.append(th)
+        stream.open()
+        stream.start()
         t_start = clock()
         log.info("recording %d cameras into %s%s", len(cameras), out_dir,
                  f" for {seconds:.1f} s" if seconds else " until Ctrl-C")
-        ended: set[str] = set()
-        first_end: float | None = None
-        while not stop.is_set():
-            if seconds is not None and clock() - t_start >= seconds:
-                summary.stopped_by = "duration"
-                break
-            try:
-                item = frames.get(timeout=0.05)
-            except queue.Empty:
-                # After a camera ended (or failed), the frames already queued are still written.
-                if first_end is not None and (len(ended) == len(cameras) or time.monotonic() - first_end > 0.5
-                                              or error is not None):
-                    break
-                continue
-            if isinstance(item, tuple):
-                name, err = item
-                ended.add(name)
-                if not summary.stopped_by or err is not None:
-                    said = str(err) if err else "end of stream"  # a camera's error may name it already
-                    summary.stopped_by = said if said.startswith(f"camera {name}") else f"camera {name}: {said}"
-                error = error or err
-                first_end = first_end or time.monotonic()
-                continue
-            stereo = sync.push(item)
-            if stereo is not None:
-                writer.write(stereo)
-        else:
-            summary.stopped_by = summary.stopped_by or "stopped"
+        summary.stopped_by = _wait_for_end(stop, ended, seconds, t_start, clock)
     except KeyboardInterrupt:
         summary.stopped_by = "interrupted (Ctrl-C)"
     finally:
-        for th in threads:
-            th.stop()
-        for cam in opened:
-            cam.close()
+        stream.close()
         writer.close()
+        stats = stream.stats()
         summary.frames = writer.frames
         summary.seconds = clock() - t_start
-        summary.unmatched = sync.unmatched
-        summary.frames_per_camera = {th.camera.name: th.frames for th in threads}
+        summary.unmatched = int(stats["unmatched_frames"])
+        summary.frames_per_camera = dict(stats["frames_per_camera"])
+    camera, error = end[0] if end else (None, None)
+    if end:
+        said = str(error) if error is not None else "end of stream"  # a camera's error may name it already
+        summary.stopped_by = (said if camera is None or said.startswith(f"camera {camera}")
+                              else f"camera {camera}: {said}")
     log.info("recorded %d stereo frames in %.1f s into %s (%d unmatched)", summary.frames, summary.seconds,
              out_dir, summary.unmatched)
     if error is not None:
@@ -222,3 +198,14 @@ def record(cfg: Any, out_dir: str | Path, seconds: float | None = None, cameras:
             raise error
         raise HardwareError(f"recording stopped after {summary.frames} frames: {error}") from error
     return summary
+
+
+def _wait_for_end(stop: threading.Event, ended: threading.Event, seconds: float | None, t_start: float,
+                  clock: Callable[[], float]) -> str:
+    """Block until the duration is over, ``stop`` is set or the stream ended; says which."""
+    while not stop.is_set():
+        if seconds is not None and clock() - t_start >= seconds:
+            return "duration"
+        if ended.wait(0.05):
+            return "ended"
+    return "stopped"
