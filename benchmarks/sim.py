@@ -18,10 +18,11 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from sim.build import build_sim_cell  # noqa: E402  (first: sets MUJOCO_GL)
+from sim.world import World  # noqa: E402,F401  (first: sets MUJOCO_GL)
 
 import numpy as np  # noqa: E402
 
+from handover.assembly import build_cell  # noqa: E402
 from handover.config import load_config  # noqa: E402
 
 
@@ -30,10 +31,9 @@ def main() -> None:
     w, h = (int(sys.argv[2]), int(sys.argv[3])) if len(sys.argv) > 3 else (640, 480)
     fps = float(sys.argv[4]) if len(sys.argv) > 4 else 10.0
     cfg = load_config(overrides=[f"cameras.views=[{{name: left, width: {w}, height: {h}}}, "
-                                 f"{{name: right, width: {w}, height: {h}}}]"])
-    cell = build_sim_cell(cfg, object_name="small_white_cup", location=1, style="hold", seed=0)
-    for cam in cell.cameras:
-        cam.fps, cam._period_s = fps, 1.0 / fps
+                                 f"{{name: right, width: {w}, height: {h}}}]", f"sim.camera_fps={fps}",
+                                 "sim.object=small_white_cup", "sim.location=1", "sim.style=hold", "run.seed=0"])
+    cell = build_cell(cfg)
     stop = threading.Event()
     counts = {c.name: 0 for c in cell.cameras}
 
@@ -58,7 +58,7 @@ def main() -> None:
         th.join(5.0)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
     cell.arm.close()
-    stats = cell.world.realtime_stats()
+    stats = cell.world.world.realtime_stats()
     cell.close()
     print(f"MUJOCO_GL={os.environ.get('MUJOCO_GL')} {w}x{h} at {fps:g} Hz, {wall:.1f} s wall")
     for cam in cell.cameras:
@@ -67,7 +67,7 @@ def main() -> None:
               f"{np.percentile(r, 95):.1f} ms")
     print(f"  physics: {stats['steps']:.0f} steps, real-time factor {stats['realtime_factor']:.1f} "
           f"(stepping only), lag events {stats['lag_events']:.0f}, skipped {stats['skipped_s']:.2f} s; "
-          f"sim/wall {stats['steps'] * cell.world.dt / wall:.3f}")
+          f"sim/wall {stats['steps'] * cell.world.world.dt / wall:.3f}")
     print(f"  control: {cell.arm.stats().get('period_p99_ms', float('nan')):.2f} ms p99 period")
     print(f"  process CPU {cpu / wall * 100:.0f} % of one core")
 

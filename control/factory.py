@@ -1,16 +1,31 @@
 """Build the arm and the gripper chosen by the config's ``type`` keys.
 
-Hardware libraries are imported only inside the backend that needs them.
+Hardware libraries are imported only inside the backend that needs them. ``type: sim`` is the arm
+or gripper of a simulated world when the cell has one (the MuJoCo cell, the scripted person: the
+application builds it and passes it in as ``world``), else the kinematic simulator.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Protocol
 
+from control.backends.base import RobotBackend
 from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig
 from control.interface import Gripper
 from control.servo import ServoArm
+
+
+class SimulatedArmWorld(Protocol):
+    """A simulated world the ``type: sim`` arm and gripper live in (``sim.build.SimWorld``,
+    ``sim.scripted.ScriptedWorld``); nothing connects until the arm starts or the gripper activates."""
+
+    def robot_backend(self, cfg: RobotConfig, control_cfg: ControlConfig, *,
+                      clock: Callable[[], float]) -> RobotBackend: ...
+
+    def gripper(self, cfg: GripperConfig, *, clock: Callable[[], float],
+                sleep: Callable[[float], None]) -> Gripper: ...
 
 # Default servo rates of the simulator when robot.rate_hz is not set: the controller it mimics.
 SIM_DEFAULT_RATE_HZ = {"ur5": 125.0, "ur5e": 500.0}
@@ -27,27 +42,40 @@ def sim_rate_hz(robot_cfg: RobotConfig) -> float:
     return SIM_DEFAULT_RATE_HZ[robot_cfg.model]
 
 
+def kinematic_backend(robot_cfg: RobotConfig, control_cfg: ControlConfig, *,
+                      clock: Callable[[], float] = time.monotonic) -> RobotBackend:
+    """The kinematic simulator of ``robot.type: sim`` (joints follow IK at the joint speed limit)."""
+    from control.backends.sim import SimRobotBackend
+
+    return SimRobotBackend(
+        model=robot_cfg.model,
+        tcp_offset_m=robot_cfg.tcp_offset_m,
+        rate_hz=sim_rate_hz(robot_cfg),
+        start_joints_rad=robot_cfg.sim_start_joints_rad,
+        max_joint_speed_rps=robot_cfg.sim_max_joint_speed_rps,
+        clock=clock,
+        spin_s=control_cfg.spin_s,
+    )
+
+
 def make_arm(
     robot_cfg: RobotConfig,
     control_cfg: ControlConfig,
     safety_cfg: SafetyConfig,
     *,
     clock: Callable[[], float] = time.monotonic,
+    world: SimulatedArmWorld | None = None,
 ) -> ServoArm:
-    """The arm for ``robot.type`` (not started: call ``start()``, then ``close()`` in ``finally``)."""
-    if robot_cfg.type == "sim":
-        from control.backends.sim import SimRobotBackend
+    """The arm for ``robot.type`` (not started: call ``start()``, then ``close()`` in ``finally``).
 
-        rate = sim_rate_hz(robot_cfg)
-        backend = SimRobotBackend(
-            model=robot_cfg.model,
-            tcp_offset_m=robot_cfg.tcp_offset_m,
-            rate_hz=rate,
-            start_joints_rad=robot_cfg.sim_start_joints_rad,
-            max_joint_speed_rps=robot_cfg.sim_max_joint_speed_rps,
-            clock=clock,
-            spin_s=control_cfg.spin_s,
-        )
+    ``type: sim`` drives the arm of ``world`` when given, else the kinematic simulator.
+    """
+    backend: RobotBackend
+    if robot_cfg.type == "sim":
+        if world is not None:
+            backend = world.robot_backend(robot_cfg, control_cfg, clock=clock)
+        else:
+            backend = kinematic_backend(robot_cfg, control_cfg, clock=clock)
     elif robot_cfg.type == "ur_rtde":
         from control.backends.ur_rtde import URRtdeBackend
 
@@ -60,19 +88,21 @@ def make_arm(
 def make_gripper(
     gripper_cfg: GripperConfig,
     *,
-    object_probe: Callable[[], float | None] | None = None,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    world: SimulatedArmWorld | None = None,
 ) -> Gripper:
     """The gripper for ``gripper.type``. Nothing connects until ``activate()``.
 
-    ``object_probe`` (simulator only) returns the width in m of an object between the fingers, or
-    None; ``clock`` and ``sleep`` are the simulated gripper's time source.
+    ``type: sim`` is the gripper of ``world`` when given (it feels the world's object), else a
+    simulated gripper that closes on nothing; ``clock`` and ``sleep`` are its time source.
     """
     if gripper_cfg.type == "sim":
+        if world is not None:
+            return world.gripper(gripper_cfg, clock=clock, sleep=sleep)
         from control.gripper.sim import SimGripper
 
-        return SimGripper(gripper_cfg, object_probe=object_probe, clock=clock, sleep=sleep)
+        return SimGripper(gripper_cfg, clock=clock, sleep=sleep)
     if gripper_cfg.type == "robotiq_urcap":
         from control.gripper.urcap import RobotiqURCapGripper
 

@@ -1,8 +1,9 @@
 """The application: one asyncio process wiring cameras, perception, the state machine and control.
 
-Concurrency (the design's picture): a thread per camera -> stereo sync on the event loop -> one
-perception worker thread -> the state machine on the event loop -> the control thread. Hand-offs
-are ``Latest`` slots carrying capture timestamps; consumers drop what is stale.
+Concurrency (the design's picture): a thread per camera -> the stereo sync thread (both in
+``perception.cameras.stream.CameraStream``) -> one perception worker thread -> the state machine
+on the event loop -> the control thread. Hand-offs are ``Latest`` slots carrying capture
+timestamps; consumers drop what is stale. The cell itself is built in ``handover.assembly``.
 
 Every exit path - success, a failed trial, Ctrl-C, SIGTERM, a device fault, a bug - stops the arm
 first (``Arm.close``), then closes the other devices and flushes the run records.
@@ -16,25 +17,21 @@ import logging
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from control.errors import HardwareError
-from control.interface import Arm, Gripper
+from handover.assembly import Cell, build_cell
 from handover.config import HandoverConfig
-from handover.errors import ExitCode, InputError, NotAvailableError, exit_code_for
+from handover.errors import ExitCode, InputError, exit_code_for
 from handover.fsm import HandoverTask, TrialOutcome
 from handover.latest import Latest
 from handover.records import RunRecords, TrialRecord
-from handover.scene import Scene, TrialMetrics, TrialSetup
+from handover.scene import TrialMetrics, TrialSetup
 from handover.scores import score_trial
 from handover.types import HandoverTarget, StereoFrame
-from perception.cameras.base import Camera
 from perception.cameras.stream import Backpressure, CameraStream
-from perception.pipeline import PerceptionWorker, Perceiver
+from perception.pipeline import PerceptionWorker
 
 log = logging.getLogger(__name__)
 
@@ -45,60 +42,6 @@ def camera_reason(name: str, error: BaseException | str) -> str:
     """``camera NAME: what``, without saying the camera twice when the message already does."""
     text = str(error)
     return text if text.startswith(f"camera {name}") else f"camera {name}: {text}"
-
-
-@dataclass
-class Cell:
-    """The devices of one run, built from config, not yet started."""
-
-    arm: Arm
-    gripper: Gripper
-    cameras: list[Camera]
-    perceiver: Perceiver
-    scene: Scene | None = None  # the scripted or simulated scene; a real cell has none
-    extra: dict[str, Any] = field(default_factory=dict)
-
-
-def build_cell(cfg: HandoverConfig, *, clock: Callable[[], float]) -> Cell:
-    """Build (not start) every device. Raises ConfigError/InputError/NotAvailableError/HardwareError."""
-    from control.factory import make_arm, make_gripper
-    from perception.cameras.factory import make_cameras
-
-    if cfg.cameras.type == "sim" or cfg.perception.type == "sim":
-        if cfg.cameras.type != "sim" or cfg.perception.type != "sim":
-            raise NotAvailableError("the MuJoCo cell needs cameras.type sim and perception.type sim together")
-        from handover.simrun import build_mujoco_cell
-
-        cell, stop_world = build_mujoco_cell(cfg, None, seed=cfg.run.seed, clock=clock)
-        cell.extra["on_close"] = stop_world
-        return cell
-    scene = None
-    probe = None
-    if cfg.perception.type == "scripted":
-        if cfg.cameras.type != "scripted":
-            raise NotAvailableError("perception.type scripted needs cameras.type scripted")
-        from sim.scripted import ScriptedPerson
-
-        scene = ScriptedPerson(cfg.scripted, seed=cfg.run.seed, delivery_xy_m=tuple(cfg.task.delivery_pose[:2]),
-                               clock=clock)
-        probe = scene.probe
-    cameras = make_cameras(cfg.cameras, clock=clock)
-    arm = make_arm(cfg.robot, cfg.control, cfg.safety, clock=clock)
-    gripper = make_gripper(cfg.gripper, object_probe=probe, clock=clock)
-    perceiver: Perceiver
-    if scene is not None:
-        from sim.scripted import ScriptedPerceiver
-
-        perceiver = ScriptedPerceiver(scene, cfg.task, gripper)
-    else:
-        from handover.simrun import reachable_check
-        from perception.chain import ChainPerceiver
-        from perception.rgb import RGBObserver
-
-        observer = RGBObserver.from_config(cfg)
-        observer.warm_up([c.name for c in cameras])  # a missing model fails now, not mid-handover
-        perceiver = ChainPerceiver.from_config(cfg, observer, reachable=reachable_check(cfg))
-    return Cell(arm=arm, gripper=gripper, cameras=cameras, perceiver=perceiver, scene=scene)
 
 
 class Runtime:
@@ -291,9 +234,9 @@ class Runtime:
             self.records.extra["perception"] = self._worker.stats() if self._worker else {}
             self.records.extra["control"] = self.cell.arm.stats()
             self.records.extra["stopped_by"] = self._stop_reason
-            sim = self.cell.extra.get("sim")
-            if sim is not None:
-                self.records.extra["sim"] = sim.stats()
+            world_stats = self.cell.world.stats() if self.cell.world is not None else {}
+            if world_stats:
+                self.records.extra["sim"] = world_stats
         return code
 
     @property
@@ -417,8 +360,7 @@ def run_handover(cfg: HandoverConfig, out_dir: Path, *, command: str, video_path
         raise
     finally:
         for cell in cells:
-            if "on_close" in cell.extra:
-                cell.extra["on_close"]()
+            cell.close()
         records.close()
 
 

@@ -275,21 +275,28 @@ def _print_summary(out_dir: Path) -> None:
 
 
 def cmd_record(args: argparse.Namespace) -> ExitCode:
+    """Record the configured cameras - a real cell's or a simulated one's, built by the same
+    factories as for a run. In a simulated cell the person of trial 0 brings the object."""
+    from handover.assembly import opened_world
+    from perception.cameras.background import record_background
+    from perception.cameras.factory import make_cameras
     from perception.cameras.recorder import record
 
     cfg = _load(args)
-    if args.background:
-        from perception.cameras.background import record_background
-
-        plates = record_background(cfg, Path(args.out), frames=args.frames)
-        names = [v.name for v in cfg.cameras.views]
-        for name, path in plates.items():
-            key = f"cameras.views[{names.index(name)}].background" if name in names else "cameras.views[].background"
-            print(f"background plate of {name}: {path} (set {key}: {path})")
-        return ExitCode.OK
     if args.seconds is not None and args.seconds <= 0:
         raise InputError(f"--seconds {args.seconds}: must be positive")
-    summary = record(cfg, Path(args.out), seconds=args.seconds)
+    with opened_world(cfg) as world:
+        cameras = make_cameras(cfg.cameras, world=world)
+        if args.background:  # the empty cell: no trial, nobody walks in
+            plates = record_background(cfg, Path(args.out), frames=args.frames, cameras=cameras)
+            names = [v.name for v in cfg.cameras.views]
+            for name, path in plates.items():
+                key = f"cameras.views[{names.index(name)}].background" if name in names else "cameras.views[].background"
+                print(f"background plate of {name}: {path} (set {key}: {path})")
+            return ExitCode.OK
+        if world is not None:
+            world.scene.begin_trial(0)
+        summary = record(cfg, Path(args.out), seconds=args.seconds, cameras=cameras)
     print(f"recorded {summary.frames} stereo frames in {summary.seconds:.1f} s to {summary.out_dir} "
           f"({summary.unmatched} unmatched frames; stopped by {summary.stopped_by})")
     return ExitCode.OK

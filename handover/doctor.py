@@ -13,6 +13,8 @@ from handover.errors import InputError
 log = logging.getLogger(__name__)
 
 DAY_S = 86400.0
+# The simulated world runs this long (s) before its real-time factor is reported.
+WORLD_CHECK_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -39,7 +41,7 @@ def _camera_checks(cfg: HandoverConfig) -> list[Check]:
                               f"{', '.join(sorted(present)) or 'none'}); check the USB 3 cable or "
                               f"cameras.views[].serial"))
     else:
-        rows += [Check(f"camera {v.name}", True, f"{cfg.cameras.type} camera") for v in cfg.cameras.views]
+        rows += _camera_read_checks(cfg)
     from perception.cameras.calibration_file import load_calibration
 
     for v in cfg.cameras.views:
@@ -59,6 +61,57 @@ def _camera_checks(cfg: HandoverConfig) -> list[Check]:
                 f"calibrate-handeye check") if old else ""
         rows.append(Check(f"calibration {v.name}", True, f"{v.calibration}, {age_d:.0f} days old{hint}", warn=old))
     return rows
+
+
+def _camera_read_checks(cfg: HandoverConfig) -> list[Check]:
+    """A simulated or recorded cell's cameras, built by the factories a run uses (with the
+    simulated world, for cameras.type sim or scripted): every view opens and delivers a frame."""
+    from control.errors import HardwareError
+    from handover.assembly import opened_world
+    from handover.errors import NotAvailableError
+    from perception.cameras.factory import make_cameras
+
+    rows: list[Check] = []
+    cams = []
+    try:
+        with opened_world(cfg) as world:
+            cams = make_cameras(cfg.cameras, world=world)
+            for cam in cams:
+                cam.open()
+            for cam in cams:
+                t0 = time.monotonic()
+                frame = cam.read(cfg.cameras.frame_timeout_s)
+                h, w = frame.image.shape[:2]
+                rows.append(Check(f"camera {cam.name}", True, f"{cfg.cameras.type} camera delivers {w}x{h} frames "
+                                  f"(the first in {time.monotonic() - t0:.1f} s)"))
+            if world is not None and cfg.cameras.type == "sim":
+                t_end = time.monotonic() + WORLD_CHECK_S  # past the start-up, for a steady real-time factor
+                while time.monotonic() < t_end:
+                    for cam in cams:
+                        cam.read(cfg.cameras.frame_timeout_s)
+                rows.append(_world_check(cfg, world.stats()))
+            for cam in cams:
+                cam.close()
+    except (InputError, NotAvailableError, HardwareError, TimeoutError) as exc:
+        for cam in cams:
+            cam.close()
+        rows.append(Check("cameras", False, f"cameras.type {cfg.cameras.type}: {exc}"))
+    except Exception as exc:  # a world that cannot be built (a broken MuJoCo or GL install)
+        for cam in cams:
+            cam.close()
+        rows.append(Check("cameras", False, f"cameras.type {cfg.cameras.type}: the cameras failed "
+                                            f"({exc.__class__.__name__}: {exc})"))
+    return rows
+
+
+def _world_check(cfg: HandoverConfig, stats: dict[str, object]) -> Check:
+    """The MuJoCo world keeps to the wall clock (the real-time cell needs it to)."""
+    rtf = stats.get("realtime_factor")
+    renders = stats.get("render_ms") or {}
+    render = ", ".join(f"{k} {v:.0f} ms" for k, v in renders.items()) if isinstance(renders, dict) else ""
+    detail = f"MuJoCo cell with {cfg.sim.object}: physics at {rtf:.2f} of real time, render {render}"
+    slow = isinstance(rtf, float) and rtf < 0.9
+    return Check("sim world", True, detail + ("; the machine is busy: a run may fall behind" if slow else ""), warn=slow)
 
 
 def _perception_checks(cfg: HandoverConfig) -> list[Check]:

@@ -15,17 +15,17 @@ import math
 import os
 import statistics
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.assembly import build_cell
 from handover.config import HandoverConfig
 from control.errors import HardwareError
 from handover.errors import ExitCode, InputError
 from handover.records import RunRecords
-from handover.types import Mat4
 
 log = logging.getLogger(__name__)
 
@@ -56,33 +56,16 @@ def protocol(objects: tuple[str, ...] = CONTAINERS + HOUSEHOLD, styles: tuple[st
     return specs
 
 
-def reachable_check(cfg: HandoverConfig) -> Callable[[Mat4], bool]:
-    """An IK check for the grasp selector: a pose the arm has any solution for."""
-    from control.kinematics import ik_all
-
-    model, tcp = cfg.robot.model, cfg.robot.tcp_offset_m
-    return lambda T: len(ik_all(T, model, tcp)) > 0
-
-
-def build_mujoco_cell(cfg: HandoverConfig, spec: TrialSpec | None, *, seed: int,
-                      clock: Callable[[], float] = time.monotonic) -> tuple[Cell, Callable[[], None]]:
-    """The runtime's ``Cell`` for the MuJoCo world, and the function that stops the world."""
-    from perception.chain import ChainPerceiver
-    from sim.build import build_sim_cell
-
-    kw = {}
+def trial_config(cfg: HandoverConfig, spec: TrialSpec | None, seed: int) -> HandoverConfig:
+    """``cfg`` with the MuJoCo world set up for ``spec`` (its object, filling, 1-based location and
+    style go into ``sim``; a spec's None location keeps ``sim.location``) and ``seed``."""
+    update: dict[str, Any] = {}
     if spec is not None:
-        kw = dict(object_name=spec.object, filled=spec.filled,
-                  location=None if spec.location is None else spec.location - 1, style=spec.style)
-    sc = build_sim_cell(cfg, seed=seed, clock=clock, **kw)
-    perceiver = ChainPerceiver.from_config(cfg, sc.observer, reachable=reachable_check(cfg))
-    from sim.recon_truth import ReconstructionScorer
-
-    # Every reconstruction is also scored against the world's truth; the trial records its p50.
-    perceiver.reconstructor = sc.scene.reconstruction_scorer = ReconstructionScorer(perceiver.reconstructor, sc.world.spec)
-    cell = Cell(arm=sc.arm, gripper=sc.gripper, cameras=list(sc.cameras), perceiver=perceiver, scene=sc.scene)
-    cell.extra["sim"] = sc  # type: ignore[attr-defined]
-    return cell, sc.close
+        update = {"object": spec.object, "filled": spec.filled, "style": spec.style}
+        if spec.location is not None:
+            update["location"] = spec.location - 1
+    return cfg.model_copy(update={"sim": cfg.sim.model_copy(update=update),
+                                  "run": cfg.run.model_copy(update={"seed": seed})})
 
 
 def _sim_cfg(cfg: HandoverConfig) -> HandoverConfig:
@@ -111,8 +94,9 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
     worst = ExitCode.OK
     index = 0
     for spec, seed in specs:
-        cell, stop_world = build_mujoco_cell(cfg, spec, seed=seed)
-        run_cfg = cfg.model_copy(update={"run": cfg.run.model_copy(update={"trials": trials_each, "seed": seed})})
+        run_cfg = trial_config(cfg, spec, seed)
+        run_cfg = run_cfg.model_copy(update={"run": run_cfg.run.model_copy(update={"trials": trials_each})})
+        cell = build_cell(run_cfg, clock=time.monotonic)
         runtime = Runtime(run_cfg, cell, records, first_trial=index)
         if video_dir is not None:
             from handover.video import attach_video
@@ -127,7 +111,7 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
             records.event("configuration_failed", object=spec.object if spec else "", error=str(exc))
             code = ExitCode.TASK_FAILED
         finally:
-            stop_world()
+            cell.close()
         _record_runtime_figures(records, spec, list(range(index, index + trials_each)),
                                 target_max_age_s=cfg.task.target_max_age_s)
         index += trials_each

@@ -2,9 +2,10 @@
 
 ``MujocoRobotBackend`` is what ``control.servo.ServoArm`` drives each cycle (servo pose -> nearest
 IK branch -> the world's arm at the joint speed limit); ``MujocoGripper`` closes force-limited
-fingers until they stop; ``MujocoCamera`` renders RGB, the segmentation and the aligned z-depth
-(a D435i that reads nothing on transparent objects) of one view at its frame rate and attaches the
-ground truth of the capture instant to each frame.
+fingers until they stop; ``SegmentationRenderer`` draws RGB, the segmentation and the aligned
+z-depth (a D435i that reads nothing on transparent objects) of one view, and ``frame_from_render``
+attaches the ground truth of the capture instant to it - the cameras themselves are the views of
+``sim.rig.MujocoRig``.
 """
 
 from __future__ import annotations
@@ -24,14 +25,10 @@ import mujoco  # noqa: E402
 
 from control.backends.sim import SimRobotBackend  # noqa: E402
 
-from control.backends.base import RobotBackend, RobotSample  # noqa: E402
 from control.config import GripperConfig  # noqa: E402
 from control.errors import HardwareError  # noqa: E402
-from control.interface import MIN_HELD_WIDTH_M, Gripper, GripResult, SafetyEvent, SafetyStatus  # noqa: E402
-from control.kinematics import fk, ik_nearest  # noqa: E402
-from control.timing import PeriodicSleeper  # noqa: E402
-from handover.types import CameraCalibration, CameraFrame, Mat4  # noqa: E402
-from perception.cameras.base import Camera  # noqa: E402
+from control.interface import MIN_HELD_WIDTH_M, Gripper, GripResult, SafetyStatus  # noqa: E402
+from handover.types import CameraCalibration, CameraFrame  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
@@ -305,73 +302,3 @@ def frame_from_render(camera: str, index: int, truth: Truth, rgb: NDArray[np.uin
     }
     return CameraFrame(camera=camera, index=index, t_s=truth.t_s, image=rgb if rgb is not None else grey,
                        depth_m=depth, truth=info)
-
-
-class MujocoCamera(Camera):
-    """One view of the MuJoCo cell at ``fps`` on the wall clock, with ground truth in ``frame.truth``.
-
-    ``truth`` holds: ``hand_mask``, ``object_mask`` (bool HxW, visible pixels), ``hand_box``,
-    ``object_box`` ((x0, y0, x1, y1) px, x1/y1 exclusive, or None below ``mask_min_pixels``),
-    ``T_base_wrist`` (4x4), ``T_base_object`` (4x4, at the object's base centre),
-    ``object_centre_base`` (3,), ``t_sim_s``. With ``render_depth`` each frame carries the aligned
-    z-depth in ``frame.depth_m`` (float32 HxW, m; 0 on transparent objects and where nothing is
-    drawn), read from the segmentation pass at no extra render.
-    """
-
-    def __init__(self, world: World, calibration: CameraCalibration, fps: float, *, render_rgb: bool = True,
-                 render_depth: bool = True, mask_min_pixels: int = 30,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        super().__init__(calibration)
-        if fps <= 0:
-            raise ValueError(f"fps must be positive, got {fps}")
-        self.world = world
-        self.fps = fps
-        self._period_s = 1.0 / fps
-        self._clock = clock
-        self._render_rgb = render_rgb
-        self._render_depth = render_depth
-        self._min_px = mask_min_pixels
-        self._renderer: SegmentationRenderer | None = None
-        self._next_s = 0.0
-        self._index = 0
-        self._grey = np.full((calibration.height, calibration.width, 3), 127, np.uint8)
-        self.render_s: list[float] = []
-
-    def open(self) -> None:
-        self.world.start()
-        self._next_s = self._clock()
-
-    def grab(self) -> CameraFrame:
-        """Capture and render now (no pacing). The renderer lives in the calling thread."""
-        if self._renderer is None:
-            self._renderer = SegmentationRenderer(self.world, self.calibration, rgb=self._render_rgb,
-                                                  depth=self._render_depth)
-        truth = self._renderer.capture()
-        t0 = time.perf_counter()
-        rgb, labels, depth = self._renderer.render()
-        self.render_s.append(time.perf_counter() - t0)
-        if len(self.render_s) > 1000:
-            del self.render_s[:500]
-        frame = frame_from_render(self.name, self._index, truth, rgb, labels, depth, self._min_px, self._grey)
-        self._index += 1
-        return frame
-
-    def read(self, timeout_s: float) -> CameraFrame:
-        delay = self._next_s - self._clock()
-        if delay > timeout_s:
-            raise TimeoutError(f"{self!r}: no frame within {timeout_s} s")
-        if delay > 0:
-            time.sleep(delay)
-        self._next_s += self._period_s
-        now = self._clock()
-        if self._next_s < now - self._period_s:  # rendering fell behind: drop the missed slots
-            self._next_s = now + self._period_s
-        return self.grab()
-
-    def close(self) -> None:
-        r, self._renderer = self._renderer, None
-        if r is not None:
-            r.close()
-
-    def mean_render_ms(self) -> float:
-        return float(np.mean(self.render_s) * 1e3) if self.render_s else math.nan

@@ -10,6 +10,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from handover.types import CameraCalibration, Mat4
+from perception.cameras.calibration_file import load_calibration
+from perception.config import CameraConfig
 
 HANDOVER_ZONE_M = np.array([0.60, 0.0, 0.35])  # where the cameras point
 # Tripod heads: 0.8 m either side of the arm, 0.35 m above the table, slightly behind the base.
@@ -44,3 +46,11 @@ def default_calibration(name: str, width: int, height: int) -> CameraCalibration
     K = np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
     return CameraCalibration(name=name, K=K, dist=np.zeros(5), width=width, height=height,
                              T_base_cam=look_at(eye, HANDOVER_ZONE_M))
+
+
+def view_calibration(view: CameraConfig) -> CameraCalibration:
+    """A simulated view's calibration: its calibration file when it names one (a scripted cell may
+    stand in for a calibrated real one), else the built-in pose of the simulated cell."""
+    if view.calibration:
+        return load_calibration(view.calibration, view.name)
+    return default_calibration(view.name, view.width, view.height)

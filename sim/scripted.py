@@ -17,12 +17,15 @@ from collections.abc import Callable
 
 import numpy as np
 
+from control.backends.base import RobotBackend
+from control.config import ControlConfig, GripperConfig, RobotConfig
 from control.interface import Gripper
-from handover.config import ScriptedConfig, TaskConfig
+from handover.config import HandoverConfig, ScriptedConfig, TaskConfig
 from handover.geometry import translate_along_z
 from handover.scene import TrialMetrics, TrialSetup
 from handover.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
 from perception.cameras.base import Camera
+from perception.config import CamerasConfig
 from perception.pipeline import Perceiver
 
 log = logging.getLogger(__name__)
@@ -175,6 +178,39 @@ class ScriptedCamera(Camera):
         frame = CameraFrame(camera=self.name, index=self._index, t_s=self._clock(), image=self._image)
         self._index += 1
         return frame
+
+    def close(self) -> None:
+        pass
+
+
+class ScriptedWorld:
+    """The scripted cell (``cameras.type: scripted``): the person is the scene, the cameras draw
+    blank frames, the ``type: sim`` gripper feels the object the person holds and the arm is the
+    kinematic simulator. Nothing here runs a thread of its own; ``close()`` has nothing to stop."""
+
+    def __init__(self, cfg: HandoverConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.person = ScriptedPerson(cfg.scripted, seed=cfg.run.seed,
+                                     delivery_xy_m=(cfg.task.delivery_pose[0], cfg.task.delivery_pose[1]), clock=clock)
+        self.scene = self.person
+
+    def cameras(self, cfg: CamerasConfig, *, clock: Callable[[], float]) -> list[Camera]:
+        from sim.cell import view_calibration
+
+        return [ScriptedCamera(view_calibration(v), v.fps, clock=clock) for v in cfg.views]
+
+    def robot_backend(self, cfg: RobotConfig, control_cfg: ControlConfig, *,
+                      clock: Callable[[], float]) -> RobotBackend:
+        from control.factory import kinematic_backend
+
+        return kinematic_backend(cfg, control_cfg, clock=clock)
+
+    def gripper(self, cfg: GripperConfig, *, clock: Callable[[], float], sleep: Callable[[float], None]) -> Gripper:
+        from control.gripper.sim import SimGripper
+
+        return SimGripper(cfg, object_probe=self.person.probe, clock=clock, sleep=sleep)
+
+    def stats(self) -> dict[str, float]:
+        return {}  # no physics, no renders
 
     def close(self) -> None:
         pass

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.assembly import Cell
 from handover.config import load_config
 from handover.errors import ExitCode
 from handover.geometry import pose_from_vector
@@ -22,7 +23,7 @@ from handover.types import CameraFrame
 from perception.cameras.factory import make_cameras
 from perception.cameras.sync import StereoSync
 from perception.cameras.sync_health import SyncMonitor
-from sim.scripted import ScriptedPerceiver, ScriptedPerson
+from sim.scripted import ScriptedPerceiver, ScriptedWorld
 from tests.fakes import FakeArm, FakeGripper
 
 
@@ -55,9 +56,10 @@ def _offset_runtime(tmp_path: Path, offset_s: float) -> tuple[Runtime, RunRecord
     cfg = load_config(None, ["task.no_object_timeout_s=2.0", "scripted.delay_s=0.1", "cameras.type=scripted",
                              "perception.type=scripted", "cameras.sync_tolerance_s=0.005"])
     arm = FakeArm(pose_from_vector(cfg.task.home_pose), speed_mps=1.5)
-    person = ScriptedPerson(cfg.scripted, seed=0, delivery_xy_m=tuple(cfg.task.delivery_pose[:2]))
+    world = ScriptedWorld(cfg)
+    person = world.person
     gripper = FakeGripper(holds=lambda: person.probe() is not None)
-    cameras = make_cameras(cfg.cameras)
+    cameras = make_cameras(cfg.cameras, world=world)
     right = cameras[1]
     opened = right.open
 
@@ -67,7 +69,7 @@ def _offset_runtime(tmp_path: Path, offset_s: float) -> tuple[Runtime, RunRecord
 
     right.open = open_late  # type: ignore[method-assign]
     cell = Cell(arm=arm, gripper=gripper, cameras=cameras, perceiver=ScriptedPerceiver(person, cfg.task, gripper),
-                scene=person)
+                scene=person, world=world)
     records = RunRecords(tmp_path, cfg, command="test")
     return Runtime(cfg, cell, records), records
 
@@ -97,14 +99,17 @@ def test_the_simulated_views_are_exposed_at_one_instant() -> None:
     """Both views of the MuJoCo cell, read on their own threads while the CPU is busy, carry the
     same capture instant (wall clock and sim time), so the stereo sync pairs every frame."""
     from handover.config import HandoverConfig
-    from sim.build import build_sim_cell
+    from sim.build import SimWorld
 
     cfg = load_config(None, ["sim.render_rgb=false", "sim.camera_fps=15"])
     cfg = cfg.model_copy(update={"cameras": cfg.cameras.model_copy(update={"views": [
         v.model_copy(update={"width": 320, "height": 240}) for v in cfg.cameras.views]})})
     assert isinstance(cfg, HandoverConfig)
-    cell = build_sim_cell(cfg, object_name="red_cup", location=1, style="sway", seed=1)
-    frames: dict[str, list[CameraFrame]] = {c.name: [] for c in cell.cameras}
+    cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"object": "red_cup", "location": 1, "style": "sway"}),
+                                 "run": cfg.run.model_copy(update={"seed": 1})})
+    world = SimWorld(cfg)
+    cameras = make_cameras(cfg.cameras, world=world)  # as the cell gets them
+    frames: dict[str, list[CameraFrame]] = {c.name: [] for c in cameras}
     stop = threading.Event()
 
     def burn() -> None:  # another process's worth of load on the interpreter
@@ -119,21 +124,21 @@ def test_the_simulated_views_are_exposed_at_one_instant() -> None:
     burner = threading.Thread(target=burn, daemon=True)
     burner.start()
     try:
-        for cam in cell.cameras:
+        for cam in cameras:
             cam.open()
-        readers = [threading.Thread(target=read, args=(c,)) for c in cell.cameras]
+        readers = [threading.Thread(target=read, args=(c,)) for c in cameras]
         for th in readers:
             th.start()
         for th in readers:
             th.join(30.0)
     finally:
         stop.set()
-        for cam in cell.cameras:
+        for cam in cameras:
             cam.close()
-        cell.close()
+        world.close()
     left, right = frames["left"], frames["right"]
     assert len(left) == len(right) == 12
-    sync = StereoSync([c.calibration for c in cell.cameras], cfg.cameras.sync_tolerance_s)
+    sync = StereoSync([c.calibration for c in cameras], cfg.cameras.sync_tolerance_s)
     by_t = {f.t_s: f for f in right}
     for f in left:
         partner = by_t.get(f.t_s)

@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.assembly import Cell
 from handover.config import load_config
 from handover.errors import ExitCode, InputError
 from handover.geometry import pose_from_vector

@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from control.gripper.stroke import pos_from_width
-from handover.app import Runtime, build_cell
+from handover.app import Runtime
+from handover.assembly import build_cell
 from handover.config import HandoverConfig, load_config
 from handover.errors import ExitCode, HardwareError
 from handover.records import RunRecords

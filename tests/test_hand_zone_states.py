@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handover.app import Runtime, build_cell
+from handover.app import Runtime
+from handover.assembly import build_cell
 from handover.config import load_config
 from handover.errors import ExitCode
 from handover.records import RunRecords

@@ -14,13 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handover.app import Cell, Runtime
+from handover.app import Runtime
+from handover.assembly import Cell
 from handover.config import HandoverConfig, ScriptedConfig, TaskConfig, load_config
 from handover.errors import ExitCode
 from handover.geometry import pose_from_vector
 from handover.records import RunRecords
 from perception.cameras.factory import make_cameras
-from sim.scripted import ScriptedPerceiver, ScriptedPerson
+from sim.scripted import ScriptedPerceiver, ScriptedPerson, ScriptedWorld
 from tests.fakes import FakeArm, FakeGripper
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -41,14 +42,15 @@ def make_runtime(tmp_path: Path, order: list[str], **scripted_kw) -> tuple[Runti
     cfg = cfg.model_copy(update={"scripted": cfg.scripted.model_copy(update=scripted_kw)})
     arm = FakeArm(pose_from_vector(cfg.task.home_pose), speed_mps=1.5)
     arm.close = lambda: order.append("arm")  # type: ignore[method-assign]
-    person = ScriptedPerson(cfg.scripted, seed=0, delivery_xy_m=tuple(cfg.task.delivery_pose[:2]))
+    world = ScriptedWorld(cfg)
+    person = world.person
     gripper = OrderedGripper(order, person)
-    cameras = make_cameras(cfg.cameras)
+    cameras = make_cameras(cfg.cameras, world=world)
     for cam in cameras:
         orig = cam.close
         cam.close = lambda orig=orig, name=cam.name: (order.append(f"camera:{name}"), orig())  # type: ignore
     cell = Cell(arm=arm, gripper=gripper, cameras=cameras, perceiver=ScriptedPerceiver(person, cfg.task, gripper),
-                scene=person)
+                scene=person, world=world)
     records = RunRecords(tmp_path, cfg, command="test")
     return Runtime(cfg, cell, records), arm, records
 

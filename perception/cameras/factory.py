@@ -1,25 +1,30 @@
-"""Choose the camera backend by ``cameras.type``; hardware libraries are imported only when chosen."""
+"""Choose the camera backend by ``cameras.type``; hardware libraries are imported only when chosen.
+
+``scripted`` and ``sim`` are the cameras of a simulated world (the scripted person, the MuJoCo
+cell): the application builds the world and passes it in; this module never imports ``sim``.
+"""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 from handover.errors import InputError, NotAvailableError
-from handover.types import CameraCalibration
 from perception.cameras.base import Camera
 from perception.cameras.calibration_file import load_calibration
 from perception.cameras.recording import make_recording_cameras
 from perception.config import CameraConfig, CamerasConfig
 
+# The camera types a simulated world provides.
+WORLD_CAMERA_TYPES = ("scripted", "sim")
 
-def calibration_for(view: CameraConfig) -> CameraCalibration:
-    """The view's calibration file, or the simulated cell's built-in one when none is configured."""
-    if view.calibration:
-        return load_calibration(view.calibration, view.name)
-    from sim.cell import default_calibration
 
-    return default_calibration(view.name, view.width, view.height)
+class SimulatedCameraWorld(Protocol):
+    """A simulated world whose cameras ``cameras.type`` scripted or sim reads (``sim.build.SimWorld``,
+    ``sim.scripted.ScriptedWorld``)."""
+
+    def cameras(self, cfg: CamerasConfig, *, clock: Callable[[], float]) -> list[Camera]: ...
 
 
 # Colour modes of the D435i's RGB sensor (width, height).
@@ -27,12 +32,15 @@ D435I_COLOR_MODES = {(1920, 1080), (1280, 720), (960, 540), (848, 480), (640, 48
                      (320, 240), (320, 180)}
 
 
-def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monotonic) -> list[Camera]:
-    """One camera per configured view. Raises ``InputError`` for a bad calibration file or recording."""
-    if cfg.type == "scripted":
-        from sim.scripted import ScriptedCamera
-
-        return [ScriptedCamera(calibration_for(v), v.fps, clock=clock) for v in cfg.views]
+def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monotonic,
+                 world: SimulatedCameraWorld | None = None) -> list[Camera]:
+    """One camera per configured view, not opened. Raises ``InputError`` for a bad calibration file
+    or recording, ``NotAvailableError`` for a simulated camera type without its ``world``."""
+    if cfg.type in WORLD_CAMERA_TYPES:
+        if world is None:
+            raise NotAvailableError(f"cameras.type {cfg.type} renders a simulated world, and none was built: run it "
+                                    f"through handover run, sim, record or doctor (handover.assembly builds it)")
+        return world.cameras(cfg, clock=clock)
     if cfg.type == "realsense":
         return [make_realsense_camera(v, cfg, clock=clock) for v in cfg.views]
     if cfg.type == "recording":
@@ -41,10 +49,7 @@ def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monoto
         return make_recording_cameras(cfg.recording, [v.name for v in cfg.views], clock=clock,
                                       speed=cfg.playback_speed, strict=cfg.strict_recording,
                                       ordered=True)  # the camera threads read the views at once
-    raise NotAvailableError(
-        f"cameras.type {cfg.type!r} is not available yet in this release (the simulator camera backend "
-        f"comes with its issue); use cameras.type: scripted, realsense or recording"
-    )
+    raise NotAvailableError(f"cameras.type {cfg.type!r} is not one of: scripted, sim, realsense, recording")
 
 
 def make_realsense_camera(view: CameraConfig, cfg: CamerasConfig, *,

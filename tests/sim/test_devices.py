@@ -1,4 +1,4 @@
-"""The MuJoCo cell behind the device interfaces: cameras, gripper, robot backend, observer, scene."""
+"""The MuJoCo cell behind the device interfaces: camera rig, gripper, robot backend, observer, scene."""
 
 from __future__ import annotations
 
@@ -7,17 +7,19 @@ import time
 import numpy as np
 import pytest
 
-from sim.backends import MujocoCamera, MujocoGripper, MujocoRobotBackend  # noqa: I001
+from sim.backends import MujocoGripper, MujocoRobotBackend  # noqa: I001
 
 import mujoco
 
 from control.config import GripperConfig
 from control.kinematics import fk
+from handover.assembly import build_cell
 from handover.config import HandoverConfig
 from handover.geometry import translate_along_z
-from handover.types import StereoFrame
-from sim.build import build_sim_cell
+from handover.types import CameraFrame, StereoFrame
+from sim.build import SimWorld
 from sim.observer import GroundTruthObserver
+from sim.rig import MujocoRig, RigCamera
 from sim.scene import SimScene
 from tests.sim.conftest import arrive, grasp_pose, ik_home_branch, make_world
 
@@ -31,16 +33,28 @@ def _wait(pred, timeout_s: float) -> bool:
     return pred()
 
 
+def rig_shot(w, *, fps: float = 10.0, **kw) -> tuple[list[RigCamera], list[CameraFrame]]:
+    """One exposure of every view of a rig on ``w`` (which starts the world thread), then the
+    world stops, so its state is the exposure's (less the few ms before the stop)."""
+    rig = MujocoRig(w, w.calibrations, fps, **kw)
+    try:
+        for cam in rig.cameras:
+            cam.open()
+        frames = [cam.read(5.0) for cam in rig.cameras]
+    finally:
+        for cam in rig.cameras:
+            cam.close()
+        w.stop()
+    return rig.cameras, frames
+
+
 @pytest.fixture(scope="module")
 def zone_frames():
     """Both views at 640x480 with the person holding the cup in the handover zone."""
     w = make_world(size=(640, 480))
     arrive(w)
-    cams = [MujocoCamera(w, c, fps=10.0) for c in w.calibrations]
-    frames = [cam.grab() for cam in cams]
+    cams, frames = rig_shot(w)
     yield w, cams, frames
-    for cam in cams:
-        cam.close()
 
 
 def test_cameras_render_at_the_configured_size_with_masks(zone_frames):
@@ -55,7 +69,10 @@ def test_cameras_render_at_the_configured_size_with_masks(zone_frames):
         ys, xs = np.nonzero(tr["object_mask"])
         assert (x0, y0, x1, y1) == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
         assert tr["hand_box"] is not None
-        np.testing.assert_allclose(tr["T_base_wrist"], w.truth().T_base_wrist, atol=1e-9)
+        # One exposure: both views carry the same instant's truth, the world's (it stopped just after).
+        np.testing.assert_array_equal(tr["T_base_wrist"], frames[0].truth["T_base_wrist"])
+        assert f.t_s == frames[0].t_s
+        np.testing.assert_allclose(tr["T_base_wrist"], w.truth().T_base_wrist, atol=1e-3)
         # The true object centre, projected with the calibration the rest of the system uses.
         p = cam.calibration.projection() @ np.r_[tr["object_centre_base"], 1.0]
         u, v = p[:2] / p[2]
@@ -81,12 +98,8 @@ def test_camera_depth_is_the_first_surface_and_none_on_glass(object_name):
     w = make_world(object_name, size=(320, 240))
     arrive(w)
     try:
-        for calib in w.calibrations:
-            cam = MujocoCamera(w, calib, fps=10.0, render_rgb=False)
-            try:
-                f = cam.grab()
-            finally:
-                cam.close()
+        cams, frames = rig_shot(w, render_rgb=False)
+        for calib, f in zip(w.calibrations, frames):
             depth, obj = f.depth_m, f.truth["object_mask"]
             assert depth is not None and depth.shape == (240, 320) and depth.dtype == np.float32
             p = calib.projection() @ np.r_[f.truth["object_centre_base"], 1.0]
@@ -101,11 +114,8 @@ def test_camera_depth_is_the_first_surface_and_none_on_glass(object_name):
             else:
                 assert depth[v, u] == pytest.approx(z_true, abs=0.01)
                 assert np.all(depth[obj] > 0)
-        cam = MujocoCamera(w, w.calibrations[0], fps=10.0, render_rgb=False, render_depth=False)
-        try:
-            assert cam.grab().depth_m is None
-        finally:
-            cam.close()
+        _, frames = rig_shot(w, render_rgb=False, render_depth=False)
+        assert all(f.depth_m is None for f in frames)
     finally:
         w.stop()
 
@@ -124,25 +134,24 @@ def test_ground_truth_observer(zone_frames):
 def test_camera_sees_nothing_of_a_person_who_never_comes():
     w = make_world(style="never")
     w.step(1000)
-    cam = MujocoCamera(w, w.calibrations[0], fps=10.0)
-    try:
-        f = cam.grab()
-    finally:
-        cam.close()
-    assert f.truth["hand_box"] is None and f.truth["object_box"] is None
-    assert not f.truth["object_mask"].any()
+    _, frames = rig_shot(w)
+    for f in frames:
+        assert f.truth["hand_box"] is None and f.truth["object_box"] is None
+        assert not f.truth["object_mask"].any()
 
 
 def test_camera_read_paces_to_its_fps():
     w = make_world()
-    cam = MujocoCamera(w, w.calibrations[0], fps=20.0, render_rgb=False)
+    rig = MujocoRig(w, w.calibrations, 20.0, render_rgb=False)
+    cam = rig.cameras[0]
     cam.open()
     try:
-        stamps = [cam.read(1.0).t_s for _ in range(5)]
+        # The first exposures wait for the GL set-up, and the shutter then catches up by one period.
+        stamps = [cam.read(5.0).t_s for _ in range(13)][3:]
     finally:
         cam.close()
         w.stop()
-    assert np.mean(np.diff(stamps)) == pytest.approx(0.05, abs=0.015)
+    assert np.median(np.diff(stamps)) == pytest.approx(0.05, abs=0.015)
 
 
 def _move_in_steps(w, T_from, T_to, n: int) -> None:
@@ -237,16 +246,25 @@ def test_robot_backend_servo_and_read():
         w.stop()
 
 
-def test_build_sim_cell():
-    cfg = HandoverConfig()
-    cell = build_sim_cell(cfg, object_name="bottle", filled=True, location=2, style="sway", seed=3)
+def test_the_mujoco_cell_comes_from_the_factories_with_one_world():
+    """cameras, robot and gripper type sim: the factories build the rig's cameras, the MuJoCo arm
+    and gripper of the one SimWorld the cell owns; sim.* and run.seed set the trial."""
+    cfg = HandoverConfig.model_validate({"cameras": {"type": "sim"}, "perception": {"type": "sim"},
+                                         "robot": {"type": "sim"}, "gripper": {"type": "sim"}, "run": {"seed": 3},
+                                         "sim": {"object": "bottle", "filled": True, "location": 2, "style": "sway"}})
+    cell = build_cell(cfg)
     try:
+        assert isinstance(cell.world, SimWorld) and cell.scene is cell.world.scene
         setup = cell.scene.begin_trial(1)
-        # build_sim_cell takes the 0-based index; the records name locations 1-based, as the CLI does.
+        # sim.location is the 0-based index; the records name locations 1-based, as the CLI does.
         assert (setup.object, setup.filled, setup.location, setup.style, setup.seed) == ("bottle", True, 3, "sway", 4)
         assert [c.name for c in cell.cameras] == ["left", "right"]
+        assert all(isinstance(c, RigCamera) and c.rig is cell.world.rig for c in cell.cameras)
         assert cell.cameras[0].calibration.width == cfg.cameras.views[0].width
-        assert cell.backend.period_s == pytest.approx(1 / 125.0)
+        assert cell.arm.backend is cell.world.backend and isinstance(cell.arm.backend, MujocoRobotBackend)
+        assert cell.arm.backend.world is cell.world.world
+        assert cell.arm.backend.period_s == pytest.approx(1 / 125.0)
+        assert isinstance(cell.gripper, MujocoGripper) and cell.gripper.world is cell.world.world
         m = cell.scene.trial_metrics()
         assert m.d_mm is None and m.hand_contacts == 0
     finally:
