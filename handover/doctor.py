@@ -125,7 +125,14 @@ def run_doctor(cfg: HandoverConfig) -> list[Check]:
     """All checks, each a row. Network checks are bounded (5 s each); never raises for a device."""
     from control.doctor import check_devices
 
+    from handover.assembly import check_backends
+    from handover.errors import NotAvailableError
+
     rows = [Check(r.name, r.ok, r.detail) for r in check_devices(cfg.robot, cfg.gripper, timeout_s=5.0)]
+    try:
+        check_backends(cfg)
+    except NotAvailableError as exc:
+        return rows + [Check("cell", False, str(exc))]
     rows += _camera_checks(cfg)
     rows += _perception_checks(cfg)
     return rows
