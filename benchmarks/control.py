@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from control.config import ControlConfig, RobotConfig, SafetyConfig  # noqa: E402
+from control.config import ControlConfig, SafetyConfig, SimRobotConfig  # noqa: E402
 from control.factory import make_arm  # noqa: E402
 from control.kinematics import fk  # noqa: E402
 
@@ -57,7 +57,7 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
     q0 = [math.pi, -1.9, 1.9, -1.57, -1.57, 0.0]
-    robot = RobotConfig(type="sim", model=args.model, rate_hz=args.rate_hz, sim_start_joints_rad=q0)
+    robot = SimRobotConfig(model=args.model, rate_hz=args.rate_hz, sim_start_joints_rad=q0)
     control = ControlConfig() if args.realtime_priority is None else ControlConfig(realtime_priority=args.realtime_priority)
     safety = SafetyConfig()
     stop = threading.Event()

@@ -28,7 +28,7 @@ sys.path[:] = [str(_ROOT)] + [p for p in sys.path if p not in (str(_ROOT), str(P
 import numpy as np  # noqa: E402
 
 from handover.errors import InputError  # noqa: E402
-from perception.config import HandConfig, ObjectConfig  # noqa: E402
+from perception.config import Doh100ObjectConfig, FastSAMObjectConfig, HandConfig  # noqa: E402
 
 
 def _frame() -> tuple[np.ndarray, object, np.ndarray]:
@@ -48,7 +48,7 @@ def bench_doh100(tmp: Path, args: argparse.Namespace) -> list[float]:
     require_torchvision()
     path = tmp / "faster_rcnn_1_8_132028.pth"
     save_checkpoint(path, authors_state_dict())
-    det = Doh100Detector(ObjectConfig(type="doh100", weights=str(path), device=args.device,
+    det = Doh100Detector(Doh100ObjectConfig(weights=str(path), device=args.device,
                                       doh100_proposals=args.proposals))
     img, _, _ = _frame()
     det.detect(img)  # warm-up: kernels and allocations
@@ -68,7 +68,7 @@ def bench_fastsam(tmp: Path, args: argparse.Namespace) -> list[float]:
     ultralytics = require_ultralytics()
     path = tmp / f"FastSAM-{args.fastsam_scale}.pt"
     save_random_model(ultralytics, path, scale=args.fastsam_scale)
-    seg = FastSAMObjects(ObjectConfig(type="fastsam", weights=str(path), device=args.device))
+    seg = FastSAMObjects(FastSAMObjectConfig(weights=str(path), device=args.device))
     img, hand, hand_mask = _frame()
     seg.segment(img, hand, hand_mask)
     out = []

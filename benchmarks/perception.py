@@ -68,12 +68,12 @@ def bench_geometry(repeats: int, warmup: int) -> dict[str, SectionResult]:
 def _geometry_scene(scene: object, repeats: int, warmup: int) -> SectionResult:
     import numpy as np
 
-    from perception.config import GraspConfig, ReconstructionConfig
+    from perception.config import GraspConfig, VisualHullConfig
     from perception.grasps import AntipodalPlanner
     from perception.reconstruction import gather_views, mask_quality, remove_mask_outliers
     from perception.reconstruction.visual_hull import DepthCarving, VoxelGrid, carve, surface_points
 
-    rcfg, gcfg = ReconstructionConfig(), GraspConfig()
+    rcfg, gcfg = VisualHullConfig(), GraspConfig()
     grid = VoxelGrid(rcfg.cube_m, rcfg.voxel_m)
     planner = AntipodalPlanner(gcfg)
     timings: Timings = {}

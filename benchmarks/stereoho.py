@@ -27,7 +27,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from perception.config import ReconstructionConfig, StereoHOConfig  # noqa: E402
+from perception.config import StereoHOConfig, StereoHOReconstructionConfig  # noqa: E402
 from perception.reconstruction import make_reconstructor  # noqa: E402
 from perception.stereoho.checkpoint import save_checkpoint  # noqa: E402
 from perception.stereoho.model import ModelConfig, StereoHO  # noqa: E402
@@ -48,7 +48,7 @@ def bench(device: str, section: StereoHOConfig, cube_m: float, repeats: int, war
         n_params = sum(p.numel() for p in model.parameters())
         path = save_checkpoint(Path(tmp) / "bench.pt", kind="model", model_config=cfg, state_dict=model.state_dict())
         del model
-        rec_cfg = ReconstructionConfig(type="stereoho", weights=str(path), device=device, cube_m=cube_m, stereoho=section,
+        rec_cfg = StereoHOReconstructionConfig(weights=str(path), device=device, cube_m=cube_m, stereoho=section,
                                        min_points=4)
         rec = make_reconstructor(rec_cfg)
     scene = make_scene(np.random.default_rng(0), views=2, width=640, height=480)

@@ -21,7 +21,8 @@ from calibration.solver import METHODS
 from control.errors import HardwareError
 from handover.config import ConfigError, HandoverConfig, load_config
 from handover.errors import ExitCode, InputError
-from perception.config import CameraConfig
+from control.config import URRtdeConfig
+from perception.config import CameraConfig, RealSenseViewConfig
 
 logger = logging.getLogger(__name__)
 
@@ -31,10 +32,16 @@ DEFAULT_OUT = "handeye.yaml"
 
 
 def _rtde_robot(cfg: HandoverConfig, with_control: bool) -> CaptureRobot:
-    return RtdeRobot(cfg.robot.host, with_control=with_control, timeout_s=max(2.0, cfg.robot.connect_timeout_s))
+    robot = cfg.robot
+    if not isinstance(robot, URRtdeConfig):
+        raise InputError(f"calibrate-handeye capture drives a real arm: set robot.type ur_rtde (not {robot.type})")
+    return RtdeRobot(robot.host, with_control=with_control, timeout_s=max(2.0, robot.connect_timeout_s))
 
 
 def _realsense(view: CameraConfig, cfg: HandoverConfig) -> ColourCamera:
+    if not isinstance(view, RealSenseViewConfig):
+        raise InputError(f"calibrate-handeye capture reads a live camera: set cameras.type realsense "
+                         f"(not {cfg.cameras.type}) with camera {view.name}'s serial")
     return RealSenseColourCamera(view.name, view.serial, view.width, view.height, view.fps, cfg.cameras.frame_timeout_s)
 
 

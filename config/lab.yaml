@@ -40,7 +40,7 @@ task:
   tick_hz: 50.0                  # decision rate of the state machine (Hz)
 
 cameras:
-  type: realsense                # realsense | recording | scripted | sim
+  type: realsense                # realsense | recording | scripted | sim (each type has only its own keys)
   views:
     - name: left                 # view name (used in logs and records)
       serial: "012345678901"     # RealSense serial number (string; `rs-enumerate-devices -s`)
@@ -62,12 +62,13 @@ cameras:
       background: ''             # background plate (path)
   sync_tolerance_s: 0.02         # views' capture times may differ by this much to pair (s)
   frame_timeout_s: 2.0           # no frame for this long: hardware fault (s)
-  recording: ''                  # recording folder or file, for cameras.type recording (path)
-  playback_speed: 1.0            # recording playback speed (x real time; dry runs ignore it)
-  strict_recording: false        # a recording's bad frame ends the run (exit 2) instead of being skipped (bool)
-  record_format: mp4             # what `handover record` writes: mp4 | png | realsense
+  record_format: mp4             # what `handover record` writes: mp4 | png | jpg
   reconnect_attempts: 5          # a RealSense that drops off USB is re-opened this often (count)
   reconnect_wait_s: 1.0          # between re-open attempts (s)
+  # type recording (a recording played back; views then have no serial or depth) instead has:
+  # recording: ''                  # recording folder or file, for cameras.type recording (path)
+  # playback_speed: 1.0            # recording playback speed (x real time; dry runs ignore it)
+  # strict_recording: false        # a recording's bad frame ends the run (exit 2) instead of being skipped (bool)
 
 perception:
   type: rgb                      # rgb (MediaPipe + segmentation) | sim | scripted
@@ -98,24 +99,11 @@ perception:
     max_wrist_disagreement_m: 0.10   # a view's PnP wrist this far from the triangulated one is reported, not used (m)
   object:
     type: cues                   # cues (no weights) | grabcut (no weights) | fastsam (weights) | doh100 (weights)
-    weights: ''                  # FastSAM / 100DOH (faster_rcnn_1_8_132028.pth) weights file (path)
-    device: cpu                  # cpu | cuda
     search_scale: 2.2            # object search box around the hand, in hand sizes (x)
     grabcut_iterations: 2        # GrabCut iterations (count)
     work_px: 128                 # GrabCut works on crops this size (px)
     min_area_ratio: 0.03         # object mask smaller than this x hand area: not found (x)
     max_area_ratio: 8.0          # ... larger than this: not found (x)
-    fastsam_imgsz: 640           # FastSAM input size (px)
-    fastsam_conf: 0.4            # FastSAM confidence threshold (0-1)
-    fastsam_iou: 0.9             # FastSAM NMS IoU (0-1)
-    fastsam_weights: ''          # doh100: FastSAM checkpoint for the mask in the detected box; empty: GrabCut (path)
-    doh100_short_side_px: 600    # doh100 input: short side scaled to this (px)
-    doh100_max_side_px: 1000     # ... long side at most this (px)
-    doh100_hand_thresh: 0.5      # doh100 hand score threshold (0-1)
-    doh100_object_thresh: 0.5    # doh100 object score threshold (0-1)
-    doh100_nms_iou: 0.3          # doh100 NMS IoU per class (0-1)
-    doh100_proposals: 300        # doh100 RPN proposals scored per image (count; fewer: faster on a CPU)
-    doh100_min_hand_iou: 0.2     # the 100DOH hand must overlap MediaPipe's hand box this much (IoU)
     cue_ring: true               # type cues: candidates in a ring all round the hand (off: beyond the fingertips)
     cue_grabcut: false           # GrabCut refines the candidates (measured worse, README)
     cue_skin: true               # the hand is its skin-coloured pixels round the landmark silhouette
@@ -130,37 +118,55 @@ perception:
     track_frames: 10             # a lost object's place is kept this many frames (count)
     max_candidates: 4            # object candidates per view (count)
     object_size_m: [0.025, 0.22] # a held object's equivalent diameter (m)
+    # type grabcut has search_scale, grabcut_iterations, work_px and the area ratios only;
+    # type fastsam: those but the GrabCut keys, plus weights, device and the fastsam_* keys below;
+    # type doh100: all of those, plus fastsam_weights and the doh100_* keys:
+    # weights: ''                  # FastSAM / 100DOH (faster_rcnn_1_8_132028.pth) weights file (path)
+    # device: cpu                  # cpu | cuda
+    # fastsam_imgsz: 640           # FastSAM input size (px)
+    # fastsam_conf: 0.4            # FastSAM confidence threshold (0-1)
+    # fastsam_iou: 0.9             # FastSAM NMS IoU (0-1)
+    # fastsam_weights: ''          # doh100: FastSAM checkpoint for the mask in the detected box; empty: GrabCut (path)
+    # doh100_short_side_px: 600    # doh100 input: short side scaled to this (px)
+    # doh100_max_side_px: 1000     # ... long side at most this (px)
+    # doh100_hand_thresh: 0.5      # doh100 hand score threshold (0-1)
+    # doh100_object_thresh: 0.5    # doh100 object score threshold (0-1)
+    # doh100_nms_iou: 0.3          # doh100 NMS IoU per class (0-1)
+    # doh100_proposals: 300        # doh100 RPN proposals scored per image (count; fewer: faster on a CPU)
+    # doh100_min_hand_iou: 0.2     # the 100DOH hand must overlap MediaPipe's hand box this much (IoU)
   reconstruction:
     type: visual_hull            # visual_hull | depth | stereoho
     cube_m: 0.52                 # grid side centred on the wrist (m; the reference: 0.52)
     voxel_m: 0.01                # voxel size (m)
     keep_quality: 2.1            # keep a reconstruction at this summed IoU or when it beats the kept one
     reset_after_failures: 10     # forget the kept reconstruction after this many failures (count)
-    weights: ''                  # StereoHO checkpoint (path)
-    device: cpu                  # cpu | cuda
     occlusion_aware: true        # an object (hand) voxel needs its own mask in one view only (bool)
     min_points: 10               # fewer points: no reconstruction (count)
     depth_min_m: 0.1             # depth baseline and carving: nearest depth used (m)
     depth_max_m: 3.0             # depth baseline and carving: farthest depth used (m)
     depth_carving: true          # visual hull: carve free space in front of depth hits on hand/object (bool)
     depth_carve_margin_m: 0.011  # ... this far in front of the reading (m; more: thicker hull, less: noise erodes it)
-    stereoho:                    # type stereoho; the checkpoint carries its own sizes and must agree
-      grid: 128                  # T-SDF resolution per side (voxels)
-      patch: 16                  # voxels per patch side (latent cells = grid / patch)
-      truncation_m: 0.02         # T-SDF truncation (m)
-      codebook_size: 256         # codes per codebook, C (the paper: 512)
-      embed_dim: 128             # code size, S
-      vqvae_channels: 64         # widest 3D conv of the patch encoder and decoder (channels)
-      backbone_width: 64         # ResNet-18 base width (64: loads ImageNet weights)
-      crop_px: 256               # square 4-channel crops: masked RGB + object mask (px)
-      crop_pad: 1.3              # crop side = this x the hand+object box's longer side (x)
-      head_channels: 128         # 3D prediction head width (channels)
-      head_blocks: 2             # 3D residual blocks per head (count)
-      head_attention: true       # one self-attention block over the latent cells (bool)
-      query_grid: 40             # T-SDF sampled on this many points per side at inference (count)
-      surface_m: 0.01            # |T-SDF| below this is surface (m; the paper: 1 cm)
-      dtype: float32             # float32 | bfloat16 | float16 (CUDA autocast)
-      max_points: 0              # points per part kept after the threshold; 0: all (count)
+    # type depth has the keys above but occlusion_aware and the depth_carv* ones; type stereoho has
+    # cube_m, voxel_m, keep_quality, reset_after_failures and min_points, plus:
+    # weights: ''                  # StereoHO checkpoint (path)
+    # device: cpu                  # cpu | cuda
+    # stereoho:                    # type stereoho; the checkpoint carries its own sizes and must agree
+    #   grid: 128                  # T-SDF resolution per side (voxels)
+    #   patch: 16                  # voxels per patch side (latent cells = grid / patch)
+    #   truncation_m: 0.02         # T-SDF truncation (m)
+    #   codebook_size: 256         # codes per codebook, C (the paper: 512)
+    #   embed_dim: 128             # code size, S
+    #   vqvae_channels: 64         # widest 3D conv of the patch encoder and decoder (channels)
+    #   backbone_width: 64         # ResNet-18 base width (64: loads ImageNet weights)
+    #   crop_px: 256               # square 4-channel crops: masked RGB + object mask (px)
+    #   crop_pad: 1.3              # crop side = this x the hand+object box's longer side (x)
+    #   head_channels: 128         # 3D prediction head width (channels)
+    #   head_blocks: 2             # 3D residual blocks per head (count)
+    #   head_attention: true       # one self-attention block over the latent cells (bool)
+    #   query_grid: 40             # T-SDF sampled on this many points per side at inference (count)
+    #   surface_m: 0.01            # |T-SDF| below this is surface (m; the paper: 1 cm)
+    #   dtype: float32             # float32 | bfloat16 | float16 (CUDA autocast)
+    #   max_points: 0              # points per part kept after the threshold; 0: all (count)
   grasps:
     num_candidates: 200          # grasp candidates per plan (count; the paper: 200)
     max_width_m: 0.085           # gripper opening (m; Robotiq 2F-85)
@@ -204,8 +210,9 @@ robot:
   watchdog_min_hz: 10.0          # robot-side watchdog: stop when our kicks are slower than this (Hz)
   servo_stop_decel_mps2: 10.0    # servoStop deceleration (m/s^2)
   servo_reject_limit: 25         # consecutive rejected servo commands before the link counts as lost (count)
-  sim_max_joint_speed_rps: 3.14159   # simulator only: joint speed (rad/s; the datasheet's 180 deg/s)
-  sim_start_joints_rad: [2.543, -2.1407, 2.0189, 0.1218, 0.9722, 0.0]   # simulator only: start joints (rad)
+  # type sim (the simulated arm) has model, controller, rate_hz, tcp_offset_m and servo_reject_limit, plus:
+  # sim_max_joint_speed_rps: 3.14159   # simulator only: joint speed (rad/s; the datasheet's 180 deg/s)
+  # sim_start_joints_rad: [2.543, -2.1407, 2.0189, 0.1218, 0.9722, 0.0]   # simulator only: start joints (rad)
 
 gripper:
   type: robotiq_urcap            # robotiq_urcap | sim
@@ -220,7 +227,8 @@ gripper:
   activate_timeout_s: 8.0        # activation must end within this (s)
   connect_timeout_s: 2.0         # socket connect and per-reply time-out (s)
   poll_interval_s: 0.01          # status polling interval during a move (s)
-  sim_stroke_time_s: 0.6         # simulator only: open-to-closed time (s)
+  # type sim (the simulated gripper) has stroke_m and timeout_s, plus:
+  # sim_stroke_time_s: 0.6         # simulator only: open-to-closed time (s)
 
 control:
   limits:

@@ -10,21 +10,45 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from handover.configbase import Section
+from handover.configbase import Section, backends
 
 Vec3 = list[float]
 PoseVec = list[float]  # UR pose vector [x, y, z, rx, ry, rz] (m, axis-angle rad), base frame
 
 
-class RobotConfig(Section):
-    type: Literal["sim", "ur_rtde"] = "sim"
+class _RobotCommon(Section):
+    """The keys of every arm backend."""
+
     model: Literal["ur5", "ur5e"] = "ur5"
-    host: str = "127.0.0.1"
-    # CB3 servos at 125 Hz, e-Series at 500 Hz; "auto" reads the controller version.
+    # CB3 servos at 125 Hz, e-Series at 500 Hz; "auto" reads the controller version (the simulator:
+    # the model's controller).
     controller: Literal["auto", "cb3", "e_series"] = "auto"
     rate_hz: float | None = Field(default=None, gt=0, le=1000)
     # Flange to the point between the fingertips of a Robotiq 2F-85 on its coupling.
     tcp_offset_m: float = Field(default=0.174, ge=0.0, le=0.5)
+    # Consecutive servo commands the controller may reject (False) before the link counts as lost:
+    # a few cycles ride out a hiccup, 25 at 500 Hz is 50 ms.
+    servo_reject_limit: int = Field(default=25, ge=1, le=1000)
+
+
+class SimRobotConfig(_RobotCommon):
+    """``robot.type: sim``: the arm of the simulated world (the MuJoCo cell), else the kinematic simulator."""
+
+    type: Literal["sim"] = "sim"
+    # Joint speed of the simulated arm: the UR5/UR5e datasheet's 180 deg/s on every joint.
+    sim_max_joint_speed_rps: float = Field(default=3.14159, gt=0, le=6.3)
+    # Joint configuration the simulated arm starts in (rad): the elbow-up IK solution of the
+    # default task.home_pose. The real arm starts where it is and homes before each trial.
+    sim_start_joints_rad: list[float] = Field(
+        default=[2.543, -2.1407, 2.0189, 0.1218, 0.9722, 0.0], min_length=6, max_length=6
+    )
+
+
+class URRtdeConfig(_RobotCommon):
+    """``robot.type: ur_rtde``: a UR (CB3 or e-Series) over ur-rtde."""
+
+    type: Literal["ur_rtde"] = "ur_rtde"
+    host: str = "127.0.0.1"
     servo_lookahead_s: float = Field(default=0.1, ge=0.03, le=0.2)
     servo_gain: float = Field(default=300.0, ge=100.0, le=2000.0)
     # Budget for all connection attempts together (ur-rtde's constructor, retries and back-off).
@@ -38,16 +62,10 @@ class RobotConfig(Section):
     watchdog_min_hz: float = Field(default=10.0, gt=0, le=500)
     # Deceleration of servoStop (m/s^2): the datasheet's default tool deceleration.
     servo_stop_decel_mps2: float = Field(default=10.0, gt=0, le=40)
-    # Consecutive servo commands the controller may reject (False) before the link counts as lost:
-    # a few cycles ride out a hiccup, 25 at 500 Hz is 50 ms.
-    servo_reject_limit: int = Field(default=25, ge=1, le=1000)
-    # Joint speed of the simulated arm: the UR5/UR5e datasheet's 180 deg/s on every joint.
-    sim_max_joint_speed_rps: float = Field(default=3.14159, gt=0, le=6.3)
-    # Joint configuration the simulated arm starts in (rad): the elbow-up IK solution of the
-    # default task.home_pose. The real arm starts where it is and homes before each trial.
-    sim_start_joints_rad: list[float] = Field(
-        default=[2.543, -2.1407, 2.0189, 0.1218, 0.9722, 0.0], min_length=6, max_length=6
-    )
+
+
+# The ``robot`` section: one class per backend, chosen by ``type``.
+RobotConfig = backends(SimRobotConfig, URRtdeConfig)
 
 
 class MotionLimits(Section):
@@ -137,29 +155,46 @@ class ControlConfig(Section):
     stop_timeout_s: float = Field(default=2.0, gt=0, le=10)
 
 
-class GripperConfig(Section):
-    type: Literal["sim", "robotiq_urcap"] = "sim"
+class _GripperCommon(Section):
+    """The keys of every gripper backend."""
+
+    stroke_m: float = Field(default=0.085, gt=0, le=0.2)
+    # A move (open or grasp) must end within this time; the 2F-85 strokes in under 1 s at full speed.
+    timeout_s: float = Field(default=3.0, gt=0, le=30)
+
+
+class SimGripperConfig(_GripperCommon):
+    """``gripper.type: sim``: the 2F-85 of the simulated world, else one that closes on nothing."""
+
+    type: Literal["sim"] = "sim"
+    # Simulated finger travel time from open to closed.
+    sim_stroke_time_s: float = Field(default=0.6, gt=0, le=10)
+
+
+class RobotiqURCapConfig(_GripperCommon):
+    """``gripper.type: robotiq_urcap``: a Robotiq 2F-85 on the URCap's socket."""
+
+    type: Literal["robotiq_urcap"] = "robotiq_urcap"
     host: str = "127.0.0.1"
     port: int = Field(default=63352, ge=1, le=65535)
-    stroke_m: float = Field(default=0.085, gt=0, le=0.2)
     # Calibrated register positions of fully open and fully closed (0-255).
     open_pos: int = Field(default=0, ge=0, le=255)
     closed_pos: int = Field(default=230, ge=0, le=255)
     speed: int = Field(default=255, ge=0, le=255)
     force: int = Field(default=100, ge=0, le=255)
-    # A move (open or grasp) must end within this time; the 2F-85 strokes in under 1 s at full speed.
-    timeout_s: float = Field(default=3.0, gt=0, le=30)
     # Activation (reset, then ACT 1 until STA 3) takes a few seconds on the real gripper.
     activate_timeout_s: float = Field(default=8.0, gt=0, le=60)
     # TCP connect and per-reply time-out of the URCap socket.
     connect_timeout_s: float = Field(default=2.0, gt=0, le=30)
     # Status polling interval while waiting for a move; the URCap updates at about 100 Hz.
     poll_interval_s: float = Field(default=0.01, gt=0, le=1)
-    # Simulated finger travel time from open to closed.
-    sim_stroke_time_s: float = Field(default=0.6, gt=0, le=10)
 
     @model_validator(mode="after")
-    def _positions(self) -> "GripperConfig":
+    def _positions(self) -> "RobotiqURCapConfig":
         if self.closed_pos <= self.open_pos:
             raise ValueError(f"closed_pos {self.closed_pos} must be above open_pos {self.open_pos}")
         return self
+
+
+# The ``gripper`` section: one class per backend, chosen by ``type``.
+GripperConfig = backends(SimGripperConfig, RobotiqURCapConfig)

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Protocol
 
 from control.backends.base import RobotBackend
-from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig
+from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig, SimGripperConfig, SimRobotConfig
 from control.interface import Gripper
 from control.servo import ServoArm
 
@@ -21,17 +21,17 @@ class SimulatedArmWorld(Protocol):
     """A simulated world the ``type: sim`` arm and gripper live in (``sim.build.SimWorld``,
     ``sim.scripted.ScriptedWorld``); nothing connects until the arm starts or the gripper activates."""
 
-    def robot_backend(self, cfg: RobotConfig, control_cfg: ControlConfig, *,
+    def robot_backend(self, cfg: SimRobotConfig, control_cfg: ControlConfig, *,
                       clock: Callable[[], float]) -> RobotBackend: ...
 
-    def gripper(self, cfg: GripperConfig, *, clock: Callable[[], float],
+    def gripper(self, cfg: SimGripperConfig, *, clock: Callable[[], float],
                 sleep: Callable[[float], None]) -> Gripper: ...
 
 # Default servo rates of the simulator when robot.rate_hz is not set: the controller it mimics.
 SIM_DEFAULT_RATE_HZ = {"ur5": 125.0, "ur5e": 500.0}
 
 
-def sim_rate_hz(robot_cfg: RobotConfig) -> float:
+def sim_rate_hz(robot_cfg: SimRobotConfig) -> float:
     """The servo rate of a simulated arm: ``robot.rate_hz``, else the controller it mimics."""
     if robot_cfg.rate_hz:
         return robot_cfg.rate_hz
@@ -42,7 +42,7 @@ def sim_rate_hz(robot_cfg: RobotConfig) -> float:
     return SIM_DEFAULT_RATE_HZ[robot_cfg.model]
 
 
-def kinematic_backend(robot_cfg: RobotConfig, control_cfg: ControlConfig, *,
+def kinematic_backend(robot_cfg: SimRobotConfig, control_cfg: ControlConfig, *,
                       clock: Callable[[], float] = time.monotonic) -> RobotBackend:
     """The kinematic simulator of ``robot.type: sim`` (joints follow IK at the joint speed limit)."""
     from control.backends.sim import SimRobotBackend

@@ -8,6 +8,7 @@ the key path, the value and what is allowed; the CLI turns it into exit code 2.
 from __future__ import annotations
 
 import logging
+import typing
 from collections.abc import Iterable, Mapping
 from importlib import resources
 from pathlib import Path
@@ -17,9 +18,10 @@ import yaml
 from pydantic import Field, ValidationError, model_validator
 
 from calibration.config import CalibrationConfig
-from control.config import ControlConfig, GripperConfig, RobotConfig, SafetyConfig
-from handover.configbase import Section
-from perception.config import CamerasConfig, PerceptionConfig
+from control.config import (ControlConfig, GripperConfig, RobotConfig, SafetyConfig, SimGripperConfig,
+                            SimRobotConfig)
+from handover.configbase import Section, backend_classes, prune
+from perception.config import CamerasConfig, PerceptionConfig, ScriptedCamerasConfig
 from sim.config import SimConfig
 
 log = logging.getLogger(__name__)
@@ -131,10 +133,10 @@ class HandoverConfig(Section):
 
     run: RunConfig = RunConfig()
     task: TaskConfig = TaskConfig()
-    cameras: CamerasConfig = CamerasConfig()
+    cameras: CamerasConfig = ScriptedCamerasConfig()
     perception: PerceptionConfig = PerceptionConfig()
-    robot: RobotConfig = RobotConfig()
-    gripper: GripperConfig = GripperConfig()
+    robot: RobotConfig = SimRobotConfig()
+    gripper: GripperConfig = SimGripperConfig()
     control: ControlConfig = ControlConfig()
     safety: SafetyConfig = SafetyConfig()
     scripted: ScriptedConfig = ScriptedConfig()
@@ -187,15 +189,79 @@ def _apply_override(data: dict[str, Any], path: list[str], value: Any, origin: s
     node[path[-1]] = value
 
 
-def _format_error(err: Mapping[str, Any], origin: str, data: Mapping[str, Any]) -> str:
-    loc = ".".join(str(p) for p in err.get("loc", ()) if p != "__root__")
+def _walk(loc: tuple[Any, ...]) -> tuple[list[str], dict[str, str]]:
+    """A pydantic error location as config keys: the key path without the backend tags pydantic
+    puts after each section with several backends, and ``{section path: its backend type}``."""
+    model: Any = HandoverConfig
+    keys: list[str] = []
+    types: dict[str, str] = {}
+    parts = [p for p in loc if p != "__root__"]
+    i = 0
+    while i < len(parts):
+        part = parts[i]
+        keys.append(str(part))
+        i += 1
+        field = model.model_fields.get(part) if isinstance(model, type) and issubclass(model, Section) else None
+        if field is None:
+            model = None
+            continue
+        ann = field.annotation
+        if typing.get_origin(ann) is list and i < len(parts) and isinstance(parts[i], int):
+            keys.append(str(parts[i]))
+            i += 1
+            ann = typing.get_args(ann)[0]
+        classes = backend_classes(ann)
+        if classes is not None:
+            if i < len(parts) and parts[i] in classes:  # the tag of the backend the error is in
+                types[".".join(keys)] = str(parts[i])
+                model = classes[str(parts[i])]
+                i += 1
+            else:
+                model = None
+            continue
+        model = ann
+    return keys, types
+
+
+def _section_class(dotted: str, types: dict[str, str]) -> Any:
+    """The class of the section at ``dotted`` (its backend's, where ``types`` names it), or None."""
+    model: Any = HandoverConfig
+    path: list[str] = []
+    for part in [p for p in dotted.split(".") if p]:
+        path.append(part)
+        if part.isdigit():
+            continue
+        field = model.model_fields.get(part) if isinstance(model, type) and issubclass(model, Section) else None
+        if field is None:
+            return None
+        ann = field.annotation
+        if typing.get_origin(ann) is list:
+            ann = typing.get_args(ann)[0]
+        classes = backend_classes(ann)
+        if classes is not None:
+            ann = classes.get(types.get(".".join(path), ""))
+        if not (isinstance(ann, type) and issubclass(ann, Section)):
+            return None
+        model = ann
+    return model
+
+
+def _format_error(err: Mapping[str, Any], origin: str, keys: list[str], types: dict[str, str]) -> str:
+    loc = ".".join(keys)
     kind = err.get("type", "")
     value = err.get("input")
     if kind == "extra_forbidden":
         parent = loc.rsplit(".", 1)[0] if "." in loc else ""
-        allowed = _allowed_keys(parent)
+        model = _section_class(parent, types)
+        allowed = sorted(model.model_fields) if model is not None else []
         where = f" in {parent}" if parent else ""
+        if parent in types:
+            where += f" (type {types[parent]})"
         return f"{origin}: unknown key {loc!r}{where}; allowed keys: {', '.join(allowed)}"
+    if kind == "union_tag_invalid":
+        ctx = err.get("ctx") or {}
+        tags = str(ctx.get("expected_tags", "")).replace("'", "")
+        return f"{origin}: {loc}.type = {ctx.get('tag')!r}: not a backend of {loc}; use one of {tags}"
     msg = str(err.get("msg", "invalid value"))
     msg = msg.replace("Value error, ", "")
     if loc:
@@ -213,14 +279,32 @@ def _error_origin(loc: list[str], override_paths: list[list[str]], origin: str) 
     return origin
 
 
-def _allowed_keys(dotted: str) -> list[str]:
-    model: Any = HandoverConfig
-    for part in [p for p in dotted.split(".") if p]:
-        field = model.model_fields.get(part)
-        if field is None or not isinstance(field.annotation, type) or not issubclass(field.annotation, Section):
-            return []
-        model = field.annotation
-    return sorted(model.model_fields)
+def _drop_other_backends(data: dict[str, Any], override_paths: list[list[str]]) -> None:
+    """A ``--set SECTION.type=...`` that changes a section's backend drops the file's keys of that
+    section the new backend does not have (the command line's own keys stay, to be validated)."""
+    for path in override_paths:
+        if len(path) < 2 or path[-1] != "type":
+            continue
+        parent = _section_class(".".join(path[:-2]), {})
+        field = parent.model_fields.get(path[-2]) if parent is not None else None
+        classes = backend_classes(field.annotation) if field is not None else None
+        section = _node(data, path[:-1])
+        if not isinstance(section, dict) or classes is None or section.get("type") not in classes:
+            continue
+        cls = classes[section["type"]]
+        own = frozenset(p[len(path) - 1] for p in override_paths if p[:len(path) - 1] == path[:-1] and len(p) >= len(path))
+        dropped = prune(section, cls, keep=own)
+        if dropped:
+            log.info("--set %s=%s: %s's keys of another backend are left out: %s", ".".join(path), section["type"],
+                     ".".join(path[:-1]), ", ".join(dropped))
+
+
+def _node(data: Any, path: list[str]) -> Any:
+    for part in path:
+        if not isinstance(data, dict):
+            return None
+        data = data.get(part)
+    return data
 
 
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> HandoverConfig:
@@ -247,14 +331,15 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
     for text in overrides:
         key_path, value = parse_override(text)
         _apply_override(data, key_path, value, f"--set {'.'.join(key_path)}")
+    override_paths = [parse_override(o)[0] for o in overrides]
+    _drop_other_backends(data, override_paths)
     try:
         cfg = HandoverConfig.model_validate(data)
     except ValidationError as exc:
-        override_paths = [parse_override(o)[0] for o in overrides]
         messages = []
         for err in exc.errors():
-            loc = [str(p) for p in err.get("loc", ()) if p != "__root__"]
-            messages.append(_format_error(err, _error_origin(loc, override_paths, origin), data))
+            keys, types = _walk(tuple(err.get("loc", ())))
+            messages.append(_format_error(err, _error_origin(keys, override_paths, origin), keys, types))
         if len(messages) == 1:
             raise ConfigError(messages[0]) from None
         raise ConfigError(f"{len(messages)} config problems: " + "; ".join(messages)) from None

@@ -131,8 +131,8 @@ def run_doctor(cfg: HandoverConfig) -> list[Check]:
     rows = [Check(r.name, r.ok, r.detail) for r in check_devices(cfg.robot, cfg.gripper, timeout_s=5.0)]
     try:
         check_backends(cfg)
-    except NotAvailableError as exc:
-        return rows + [Check("cell", False, str(exc))]
-    rows += _camera_checks(cfg)
+        rows += _camera_checks(cfg)
+    except NotAvailableError as exc:  # the cell cannot be assembled: its cameras are not read
+        rows.append(Check("cell", False, str(exc)))
     rows += _perception_checks(cfg)
     return rows

@@ -12,9 +12,12 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from control.config import SimGripperConfig, SimRobotConfig
 from handover.config import HandoverConfig
+from handover.configbase import retype
 from handover.errors import InputError
 from handover.types import HandoverTarget, StereoFrame
+from perception.config import RecordingCamerasConfig
 
 log = logging.getLogger(__name__)
 
@@ -26,11 +29,12 @@ def dry_run_config(cfg: HandoverConfig, recording: str) -> HandoverConfig:
     """The config with the recording as cameras, RGB perception and simulated robot and gripper."""
     if not Path(recording).exists():
         raise InputError(f"--recording {recording}: no such file or folder")
+    # The views keep their names, sizes, rois and plates; a live camera's own keys are left out.
     return cfg.model_copy(update={
-        "cameras": cfg.cameras.model_copy(update={"type": "recording", "recording": str(recording)}),
+        "cameras": retype(cfg.cameras, RecordingCamerasConfig, recording=str(recording)),
         "perception": cfg.perception.model_copy(update={"type": "rgb"}),
-        "robot": cfg.robot.model_copy(update={"type": "sim"}),
-        "gripper": cfg.gripper.model_copy(update={"type": "sim"}),
+        "robot": retype(cfg.robot, SimRobotConfig),
+        "gripper": retype(cfg.gripper, SimGripperConfig),
         "run": cfg.run.model_copy(update={"trials": DRY_RUN_MAX_TRIALS}),
     })
 

@@ -22,10 +22,13 @@ from typing import Any
 
 from handover.app import Runtime
 from handover.assembly import build_cell
+from control.config import SimGripperConfig, SimRobotConfig
 from handover.config import HandoverConfig
+from handover.configbase import retype
 from control.errors import HardwareError
 from handover.errors import ExitCode, InputError
 from handover.records import RunRecords
+from perception.config import SimCamerasConfig
 
 log = logging.getLogger(__name__)
 
@@ -71,10 +74,10 @@ def trial_config(cfg: HandoverConfig, spec: TrialSpec | None, seed: int) -> Hand
 def _sim_cfg(cfg: HandoverConfig) -> HandoverConfig:
     """The same config with the simulated camera and perception backends selected."""
     return cfg.model_copy(update={
-        "cameras": cfg.cameras.model_copy(update={"type": "sim"}),
+        "cameras": retype(cfg.cameras, SimCamerasConfig),
         "perception": cfg.perception.model_copy(update={"type": "sim"}),
-        "robot": cfg.robot.model_copy(update={"type": "sim"}),
-        "gripper": cfg.gripper.model_copy(update={"type": "sim"}),
+        "robot": retype(cfg.robot, SimRobotConfig),
+        "gripper": retype(cfg.gripper, SimGripperConfig),
     })
 
 

@@ -6,16 +6,16 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from handover.configbase import Section
+from handover.configbase import Section, backends
 
 
 class CameraConfig(Section):
+    """One view (``cameras.views[]``) of every camera backend but realsense (``RealSenseViewConfig``)."""
+
     name: str = Field(min_length=1)
-    serial: str = ""  # RealSense serial number (live cameras)
     width: int = Field(default=640, ge=64, le=3840)
     height: int = Field(default=480, ge=48, le=2160)
     fps: float = Field(default=30.0, gt=0, le=120)
-    depth: bool = False  # also stream aligned depth (for the depth baseline)
     # YAML file with K (3x3), dist, width, height and T_base_cam (4x4); empty: built-in (sim/scripted).
     calibration: str = ""
     # Hand search region [x0, y0, x1, y1] in pixels (where people hand over); empty: the whole frame.
@@ -32,42 +32,81 @@ class CameraConfig(Section):
         return self
 
 
+class RealSenseViewConfig(CameraConfig):
+    """A live D435i view: its serial and whether it also streams depth."""
+
+    # RealSense serial number (`rs-enumerate-devices -s`).
+    serial: str = Field(min_length=1)
+    depth: bool = False  # also stream aligned depth (for the depth baseline)
+
+
 def _default_views() -> list[CameraConfig]:
     return [CameraConfig(name="left"), CameraConfig(name="right")]
 
 
-class CamerasConfig(Section):
-    type: Literal["scripted", "sim", "realsense", "recording"] = "scripted"
+class _CamerasCommon(Section):
+    """The keys of every camera backend."""
+
     views: list[CameraConfig] = Field(default_factory=_default_views, min_length=1, max_length=8)
     # Frames of the views whose capture times differ by more than this are not paired.
     sync_tolerance_s: float = Field(default=0.02, gt=0, le=1.0)
     # A camera that delivers no frame for this long is a hardware fault.
     frame_timeout_s: float = Field(default=2.0, gt=0, le=30)
-    # type recording: the recording folder (with recording.yaml; see perception/cameras/recording.py).
-    recording: str = ""
-    # Recordings: 1 plays at the recorded rate (paced to the stamps), 2 twice as fast, 0 as fast as read.
-    playback_speed: float = Field(default=1.0, ge=0, le=100)
-    # Recordings: a frame that cannot be decoded (or has the wrong size) is skipped with a warning
-    # naming its file; with strict_recording (`handover run --dry-run --strict`) it ends the run (exit 2).
-    strict_recording: bool = False
     # `handover record`: mp4 (H.264, one file per camera) or png / jpg (a folder of images per camera).
     record_format: Literal["mp4", "png", "jpg"] = "mp4"
+
+    @model_validator(mode="after")
+    def _unique(self) -> "_CamerasCommon":
+        names = [v.name for v in self.views]
+        if len(set(names)) != len(names):
+            raise ValueError(f"camera names must be unique, got {names}")
+        return self
+
+
+class ScriptedCamerasConfig(_CamerasCommon):
+    """``cameras.type: scripted``: blank frames of the scripted person's cell."""
+
+    type: Literal["scripted"] = "scripted"
+
+
+class SimCamerasConfig(_CamerasCommon):
+    """``cameras.type: sim``: the MuJoCo cell's rendered camera rig (its settings are in ``sim``)."""
+
+    type: Literal["sim"] = "sim"
+
+
+class RealSenseCamerasConfig(_CamerasCommon):
+    """``cameras.type: realsense``: live D435i cameras by serial."""
+
+    type: Literal["realsense"] = "realsense"
+    views: list[RealSenseViewConfig] = Field(min_length=1, max_length=8)  # type: ignore[assignment]
     # A RealSense that drops off USB is reconnected: this many attempts, this far apart, then a fault.
     reconnect_attempts: int = Field(default=5, ge=0, le=100)
     reconnect_wait_s: float = Field(default=1.0, gt=0, le=30)
 
     @model_validator(mode="after")
-    def _unique(self) -> "CamerasConfig":
-        names = [v.name for v in self.views]
-        if len(set(names)) != len(names):
-            raise ValueError(f"camera names must be unique, got {names}")
-        if self.type == "realsense":
-            serials = [v.serial for v in self.views]
-            if not all(serials):
-                raise ValueError("cameras.type realsense: every view needs its serial (rs-enumerate-devices lists them)")
-            if len(set(serials)) != len(serials):
-                raise ValueError(f"camera serials must be unique, got {serials}")
+    def _serials(self) -> "RealSenseCamerasConfig":
+        serials = [v.serial for v in self.views]
+        if len(set(serials)) != len(serials):
+            raise ValueError(f"camera serials must be unique, got {serials}")
         return self
+
+
+class RecordingCamerasConfig(_CamerasCommon):
+    """``cameras.type: recording``: a recording folder (or RealSense file) played back."""
+
+    type: Literal["recording"] = "recording"
+    # The recording folder (with recording.yaml; see perception/cameras/recording.py).
+    recording: str = ""
+    # 1 plays at the recorded rate (paced to the stamps), 2 twice as fast, 0 as fast as read.
+    playback_speed: float = Field(default=1.0, ge=0, le=100)
+    # A frame that cannot be decoded (or has the wrong size) is skipped with a warning naming its
+    # file; with strict_recording (`handover run --dry-run --strict`) it ends the run (exit 2).
+    strict_recording: bool = False
+
+
+# The ``cameras`` section: one class per backend, chosen by ``type``.
+CamerasConfig = backends(ScriptedCamerasConfig, SimCamerasConfig, RealSenseCamerasConfig, RecordingCamerasConfig)
 
 
 class TriangulationConfig(Section):
@@ -124,16 +163,40 @@ class HandConfig(Section):
     max_wrist_disagreement_m: float = Field(default=0.10, gt=0, le=5.0)
 
 
-class ObjectConfig(Section):
-    # cues: no weights, candidates all round the hand chosen by the cell's cues (perception/objects/cues.py);
-    # grabcut: no weights, GrabCut seeded beyond the fingertips; fastsam: FastSAM through
-    # ultralytics with a weights file; doh100: the 100DOH hand-object detector (its checkpoint
-    # faster_rcnn_1_8_132028.pth) gives the held object's box, segmented inside.
-    type: Literal["cues", "grabcut", "fastsam", "doh100"] = "cues"
-    # The cues of type cues (each can be switched off; the README's ablation measures them): candidates
-    # in a ring all round the hand (off: a disc beyond the fingertips), the person (selfie
-    # segmentation), the background plate, the robot (its gripper projected from the measured pose,
-    # live cameras only), the stereo choice of the pair, the mask tracked from frame to frame.
+class _ObjectMask(Section):
+    """The keys of every object backend: where the object is searched and which masks are kept."""
+
+    # The object is searched in the hand's box grown by this factor (it is held, so it is near).
+    search_scale: float = Field(default=2.2, ge=1.0, le=6)
+    # An object mask smaller / larger than these multiples of the hand's area is rejected.
+    min_area_ratio: float = Field(default=0.03, gt=0, le=10)
+    max_area_ratio: float = Field(default=8.0, gt=0, le=100)
+
+
+class _GrabCut(Section):
+    grabcut_iterations: int = Field(default=2, ge=1, le=10)
+    work_px: int = Field(default=96, ge=32, le=1024)  # GrabCut runs at most this big (then upsampled)
+
+
+class _Weights(Section):
+    weights: str = ""  # the backend's checkpoint path
+    device: Literal["cpu", "cuda"] = "cpu"
+
+
+class _FastSAM(Section):
+    fastsam_imgsz: int = Field(default=640, ge=128, le=2048)
+    fastsam_conf: float = Field(default=0.4, gt=0, lt=1)
+    fastsam_iou: float = Field(default=0.9, gt=0, lt=1)
+
+
+class CuesObjectConfig(_GrabCut, _ObjectMask):
+    """``object.type: cues``: no weights; candidates all round the hand chosen by the cell's cues
+    (perception/objects/cues.py). Each cue can be switched off (the README's ablation measures
+    them): candidates in a ring all round the hand (off: a disc beyond the fingertips), the person
+    (selfie segmentation), the background plate, the robot (its gripper projected from the measured
+    pose, live cameras only), the stereo choice of the pair, the mask tracked from frame to frame."""
+
+    type: Literal["cues"] = "cues"
     cue_ring: bool = True
     cue_grabcut: bool = False  # GrabCut refines the seeds (measured worse on the composite footage: README)
     cue_skin: bool = True  # the hand as the skin-coloured pixels round the silhouette (its own chroma)
@@ -152,27 +215,33 @@ class ObjectConfig(Section):
     object_size_m: list[float] = Field(default_factory=lambda: [0.025, 0.22], min_length=2, max_length=2)
 
     @model_validator(mode="after")
-    def _sizes(self) -> "ObjectConfig":
+    def _sizes(self) -> "CuesObjectConfig":
         lo, hi = self.object_size_m
         if not 0 < lo < hi <= 2.0:
             raise ValueError(f"object_size_m must be [min, max] with 0 < min < max <= 2 m, got {list(self.object_size_m)}")
         return self
-    weights: str = ""  # fastsam / doh100 checkpoint path
-    device: Literal["cpu", "cuda"] = "cpu"
-    # The object is searched in the hand's box grown by this factor (it is held, so it is near).
-    search_scale: float = Field(default=2.2, ge=1.0, le=6)
-    grabcut_iterations: int = Field(default=2, ge=1, le=10)
-    work_px: int = Field(default=96, ge=32, le=1024)  # GrabCut runs at most this big (then upsampled)
-    # An object mask smaller / larger than these multiples of the hand's area is rejected.
-    min_area_ratio: float = Field(default=0.03, gt=0, le=10)
-    max_area_ratio: float = Field(default=8.0, gt=0, le=100)
-    fastsam_imgsz: int = Field(default=640, ge=128, le=2048)
-    fastsam_conf: float = Field(default=0.4, gt=0, lt=1)
-    fastsam_iou: float = Field(default=0.9, gt=0, lt=1)
-    # doh100: a FastSAM checkpoint to segment inside the detected box (the paper's pipeline);
-    # empty: GrabCut initialised from the box.
+
+
+class GrabCutObjectConfig(_GrabCut, _ObjectMask):
+    """``object.type: grabcut``: no weights; GrabCut seeded beyond the fingertips."""
+
+    type: Literal["grabcut"] = "grabcut"
+
+
+class FastSAMObjectConfig(_FastSAM, _Weights, _ObjectMask):
+    """``object.type: fastsam``: FastSAM through ultralytics with a weights file."""
+
+    type: Literal["fastsam"] = "fastsam"
+
+
+class Doh100ObjectConfig(_FastSAM, _GrabCut, _Weights, _ObjectMask):
+    """``object.type: doh100``: the 100DOH hand-object detector (its checkpoint
+    faster_rcnn_1_8_132028.pth in ``weights``) gives the held object's box, segmented inside - by
+    FastSAM with ``fastsam_weights`` (the paper's pipeline), else by GrabCut from the box."""
+
+    type: Literal["doh100"] = "doh100"
     fastsam_weights: str = ""
-    # doh100: the image is scaled so its short side is this (long side at most max), as trained.
+    # The image is scaled so its short side is this (long side at most max), as trained.
     doh100_short_side_px: int = Field(default=600, ge=64, le=2160)
     doh100_max_side_px: int = Field(default=1000, ge=64, le=4096)
     doh100_hand_thresh: float = Field(default=0.5, gt=0, lt=1)  # the authors' demo thresholds
@@ -181,6 +250,10 @@ class ObjectConfig(Section):
     doh100_proposals: int = Field(default=300, ge=1, le=2000)  # RPN proposals scored per image (the reference: 300)
     # The 100DOH hand must overlap the MediaPipe hand's box at least this much (IoU) to be it.
     doh100_min_hand_iou: float = Field(default=0.2, ge=0, le=1)
+
+
+# The ``perception.object`` section: one class per backend, chosen by ``type``.
+ObjectConfig = backends(CuesObjectConfig, GrabCutObjectConfig, FastSAMObjectConfig, Doh100ObjectConfig)
 
 
 class StereoHOConfig(Section):
@@ -220,31 +293,50 @@ class StereoHOConfig(Section):
         return self
 
 
-class ReconstructionConfig(Section):
-    type: Literal["visual_hull", "depth", "stereoho"] = "visual_hull"
+class _ReconstructionCommon(Section):
+    """The keys of every reconstruction backend: the grid, keep-best tracking, the empty result."""
+
     cube_m: float = Field(default=0.52, gt=0.05, le=2.0)  # grid side, centred on the wrist
     voxel_m: float = Field(default=0.01, gt=0.001, le=0.1)
     # Keep-best tracking: keep a new reconstruction when its quality (sum of IoUs) beats the kept
     # one or reaches this threshold (the reference: 4 IoUs, >= 2.1).
     keep_quality: float = Field(default=2.1, ge=0)
     reset_after_failures: int = Field(default=10, ge=1, le=1000)
-    weights: str = ""  # StereoHO checkpoint path
-    device: Literal["cpu", "cuda"] = "cpu"
-    # Visual hull: the hand occludes the object in some view (and the object the hand), which
-    # leaves holes in each mask. True: an object (hand) voxel needs the hand-or-object mask in every
-    # view and the object (hand) mask in at least one (occlusion-aware carving); False: its own
-    # mask in every view (plain carving, which cuts away the object behind the fingers and the
-    # fingers behind the object).
-    occlusion_aware: bool = True
     # A reconstruction with fewer hand or object points than this (after outlier removal) is empty.
     min_points: int = Field(default=10, ge=4, le=100000)
-    # Depth backend and visual-hull depth carving: readings outside this range are sensor noise
-    # (D435i: ~0.1 m min range).
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "_ReconstructionCommon":
+        if self.voxel_m * 4 > self.cube_m:
+            raise ValueError(f"voxel_m ({self.voxel_m}) must be at most cube_m / 4 ({self.cube_m / 4})")
+        return self
+
+
+class _DepthRange(Section):
+    # Readings outside this range are sensor noise (D435i: ~0.1 m min range).
     depth_min_m: float = Field(default=0.1, ge=0.0, le=2.0)
     depth_max_m: float = Field(default=3.0, gt=0.1, le=20.0)
-    # Visual hull with aligned depth: carve the free space in front of every reading that hits the
-    # hand or object (pixel in a mask, back-projection inside the cube) from both volumes. Two
-    # silhouettes alone leave a box ~3x too wide; no effect on views without depth.
+
+    @model_validator(mode="after")
+    def _range(self) -> "_DepthRange":
+        if self.depth_max_m <= self.depth_min_m:
+            raise ValueError(f"depth_max_m ({self.depth_max_m}) must exceed depth_min_m ({self.depth_min_m})")
+        return self
+
+
+class VisualHullConfig(_DepthRange, _ReconstructionCommon):
+    """``reconstruction.type: visual_hull``: voxel carving from the masks (and aligned depth)."""
+
+    type: Literal["visual_hull"] = "visual_hull"
+    # The hand occludes the object in some view (and the object the hand), which leaves holes in
+    # each mask. True: an object (hand) voxel needs the hand-or-object mask in every view and the
+    # object (hand) mask in at least one (occlusion-aware carving); False: its own mask in every
+    # view (plain carving, which cuts away the object behind the fingers and the fingers behind
+    # the object).
+    occlusion_aware: bool = True
+    # With aligned depth: carve the free space in front of every reading that hits the hand or
+    # object (pixel in a mask, back-projection inside the cube) from both volumes. Two silhouettes
+    # alone leave a box ~3x too wide; no effect on views without depth.
     depth_carving: bool = True
     # A voxel is free only when its centre's camera z is this far in front of the reading: room
     # for depth noise and for the reading being of the pixel's ray, not the centre's. Seen faces
@@ -252,16 +344,27 @@ class ReconstructionConfig(Section):
     # 7 cm tea box is graspable (< 7.5 cm) up to ~0.012; at 0.015 it is 9-10 cm wide. Raise it if
     # a real sensor's noise punches holes in the hull.
     depth_carve_margin_m: float = Field(default=0.011, gt=0.0, le=0.2)
-    # StereoHO (type stereoho): model sizes and inference settings; weights and device above.
+
+
+class DepthReconstructionConfig(_DepthRange, _ReconstructionCommon):
+    """``reconstruction.type: depth``: the depth baseline (aligned depth back-projected in the masks)."""
+
+    type: Literal["depth"] = "depth"
+
+
+class StereoHOReconstructionConfig(_ReconstructionCommon):
+    """``reconstruction.type: stereoho``: the StereoHO network from a checkpoint (empty ``weights``:
+    the shipped one)."""
+
+    type: Literal["stereoho"] = "stereoho"
+    weights: str = ""  # StereoHO checkpoint path
+    device: Literal["cpu", "cuda"] = "cpu"
+    # Model sizes and inference settings.
     stereoho: StereoHOConfig = StereoHOConfig()
 
-    @model_validator(mode="after")
-    def _sizes(self) -> "ReconstructionConfig":
-        if self.voxel_m * 4 > self.cube_m:
-            raise ValueError(f"voxel_m ({self.voxel_m}) must be at most cube_m / 4 ({self.cube_m / 4})")
-        if self.depth_max_m <= self.depth_min_m:
-            raise ValueError(f"depth_max_m ({self.depth_max_m}) must exceed depth_min_m ({self.depth_min_m})")
-        return self
+
+# The ``perception.reconstruction`` section: one class per backend, chosen by ``type``.
+ReconstructionConfig = backends(VisualHullConfig, DepthReconstructionConfig, StereoHOReconstructionConfig)
 
 
 class GraspConfig(Section):
@@ -328,6 +431,6 @@ class PerceptionConfig(Section):
     type: Literal["scripted", "sim", "rgb"] = "scripted"
     triangulation: TriangulationConfig = TriangulationConfig()
     hand: HandConfig = HandConfig()
-    object: ObjectConfig = ObjectConfig()
-    reconstruction: ReconstructionConfig = ReconstructionConfig()
+    object: ObjectConfig = CuesObjectConfig()
+    reconstruction: ReconstructionConfig = VisualHullConfig()
     grasps: GraspConfig = GraspConfig()

@@ -25,7 +25,7 @@ import mujoco  # noqa: E402
 
 from control.backends.sim import SimRobotBackend  # noqa: E402
 
-from control.config import GripperConfig  # noqa: E402
+from control.config import SimGripperConfig  # noqa: E402
 from control.errors import HardwareError  # noqa: E402
 from control.interface import MIN_HELD_WIDTH_M, Gripper, GripResult, SafetyStatus  # noqa: E402
 from handover.types import CameraCalibration, CameraFrame  # noqa: E402
@@ -84,7 +84,7 @@ GRIPPER_POLL_S = 0.005
 class MujocoGripper(Gripper):
     """The 2F-85 of the MuJoCo cell: moves block until the fingers stop (on an object or at the end)."""
 
-    def __init__(self, world: World, cfg: GripperConfig, *, detect_force_n: float = 2.0,
+    def __init__(self, world: World, cfg: SimGripperConfig, *, detect_force_n: float = 2.0,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
         self.world = world
         self.cfg = cfg

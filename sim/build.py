@@ -17,7 +17,7 @@ from typing import Any
 
 from sim.world import World  # noqa: I001  (first: sets MUJOCO_GL before mujoco is imported)
 
-from control.config import ControlConfig, GripperConfig, RobotConfig
+from control.config import ControlConfig, SimGripperConfig, SimRobotConfig
 from control.factory import sim_rate_hz
 from handover.errors import InputError
 from perception.config import CamerasConfig
@@ -83,14 +83,14 @@ class SimWorld:
                                  mask_min_pixels=sc.mask_min_pixels, clock=clock)
         return list(self.rig.cameras)
 
-    def robot_backend(self, cfg: RobotConfig, control_cfg: ControlConfig, *,
+    def robot_backend(self, cfg: SimRobotConfig, control_cfg: ControlConfig, *,
                       clock: Callable[[], float]) -> MujocoRobotBackend:
         """The MuJoCo UR at the servo rate of the controller it mimics."""
         self.backend = MujocoRobotBackend(self.world, model=cfg.model, tcp_offset_m=cfg.tcp_offset_m,
                                           rate_hz=sim_rate_hz(cfg), clock=clock, spin_s=control_cfg.spin_s)
         return self.backend
 
-    def gripper(self, cfg: GripperConfig, *, clock: Callable[[], float],
+    def gripper(self, cfg: SimGripperConfig, *, clock: Callable[[], float],
                 sleep: Callable[[float], None]) -> MujocoGripper:
         return MujocoGripper(self.world, cfg, detect_force_n=self.sim.grasp_detect_force_n, clock=clock, sleep=sleep)
 

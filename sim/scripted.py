@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from control.backends.base import RobotBackend
-from control.config import ControlConfig, GripperConfig, RobotConfig
+from control.config import ControlConfig, SimGripperConfig, SimRobotConfig
 from control.interface import Gripper
 from handover.config import HandoverConfig, ScriptedConfig, TaskConfig
 from handover.geometry import translate_along_z
@@ -198,13 +198,13 @@ class ScriptedWorld:
 
         return [ScriptedCamera(view_calibration(v), v.fps, clock=clock) for v in cfg.views]
 
-    def robot_backend(self, cfg: RobotConfig, control_cfg: ControlConfig, *,
+    def robot_backend(self, cfg: SimRobotConfig, control_cfg: ControlConfig, *,
                       clock: Callable[[], float]) -> RobotBackend:
         from control.factory import kinematic_backend
 
         return kinematic_backend(cfg, control_cfg, clock=clock)
 
-    def gripper(self, cfg: GripperConfig, *, clock: Callable[[], float], sleep: Callable[[float], None]) -> Gripper:
+    def gripper(self, cfg: SimGripperConfig, *, clock: Callable[[], float], sleep: Callable[[float], None]) -> Gripper:
         from control.gripper.sim import SimGripper
 
         return SimGripper(cfg, object_probe=self.person.probe, clock=clock, sleep=sleep)

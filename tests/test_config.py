@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from handover.config import ConfigError, HandoverConfig, load_config
+from handover.configbase import Section, backend_classes
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,7 +32,7 @@ def test_no_path_means_the_embedded_default() -> None:
 
 
 def test_unknown_key_names_file_path_and_allowed_keys(tmp_path: Path) -> None:
-    p = write(tmp_path, {"robot": {"hots": "10.0.0.1"}})
+    p = write(tmp_path, {"robot": {"type": "ur_rtde", "hots": "10.0.0.1"}})
     with pytest.raises(ConfigError) as err:
         load_config(p)
     msg = str(err.value)
@@ -45,7 +46,7 @@ def test_wrong_type_names_key_and_value(tmp_path: Path) -> None:
 
 
 def test_out_of_range_says_what_is_allowed(tmp_path: Path) -> None:
-    p = write(tmp_path, {"robot": {"servo_gain": 5000}})
+    p = write(tmp_path, {"robot": {"type": "ur_rtde", "servo_gain": 5000}})
     with pytest.raises(ConfigError, match=r"robot\.servo_gain = 5000.*less than or equal to 2000"):
         load_config(p)
 
@@ -63,8 +64,8 @@ def test_home_pose_outside_the_workspace_is_rejected(tmp_path: Path) -> None:
 
 
 def test_set_overrides_any_key(tmp_path: Path) -> None:
-    cfg = load_config(None, ["robot.host=10.0.0.2", "task.standoff_m=0.2", "safety.workspace.max_m=[0.7, 0.6, 0.8]",
-                             "gripper.port=63000"])
+    cfg = load_config(None, ["robot.type=ur_rtde", "robot.host=10.0.0.2", "task.standoff_m=0.2",
+                             "safety.workspace.max_m=[0.7, 0.6, 0.8]", "gripper.type=robotiq_urcap", "gripper.port=63000"])
     assert cfg.robot.host == "10.0.0.2" and cfg.task.standoff_m == 0.2
     assert cfg.safety.workspace.max_m == [0.7, 0.6, 0.8] and cfg.gripper.port == 63000
 
@@ -87,12 +88,18 @@ def test_missing_and_broken_files(tmp_path: Path) -> None:
         load_config(bad)
 
 
-def _keys(model: type, prefix: str = "") -> set[str]:
+def _keys(model: type, node: object, prefix: str = "") -> set[str]:
+    """Every key of ``model`` as the file ``node`` chooses its backends (a section with several
+    backends: the keys of the one its ``type`` names)."""
     out: set[str] = set()
     for name, field in model.model_fields.items():
         ann = field.annotation
-        if isinstance(ann, type) and issubclass(ann, HandoverConfig.__mro__[1]):  # a Section
-            out |= _keys(ann, f"{prefix}{name}.")
+        sub = node.get(name) if isinstance(node, dict) else None
+        classes = backend_classes(ann)
+        if classes is not None:
+            ann = classes[(sub or {}).get("type") or next(iter(classes))]
+        if isinstance(ann, type) and issubclass(ann, Section):
+            out |= _keys(ann, sub, f"{prefix}{name}.")
         else:
             out.add(prefix + name)
     return out
@@ -111,10 +118,12 @@ def _yaml_keys(node: object, prefix: str = "") -> set[str]:
 
 def test_lab_yaml_lists_every_key_with_a_comment() -> None:
     text = (ROOT / "config" / "lab.yaml").read_text()
-    listed = _yaml_keys(yaml.safe_load(text))
+    data = yaml.safe_load(text)
+    listed = _yaml_keys(data)
     # The scripted person and the MuJoCo cell are not parts of a real cell.
-    schema = {k for k in _keys(HandoverConfig) if not k.startswith(("scripted.", "sim."))}
-    assert schema - listed == set(), "config/lab.yaml misses keys"
+    schema = {k for k in _keys(HandoverConfig, data) if not k.startswith(("scripted.", "sim."))}
+    assert schema - listed == set(), "config/lab.yaml misses keys of its backends"
+    assert listed - _keys(HandoverConfig, data) == set(), "config/lab.yaml lists keys its backends do not have"
     for line in text.splitlines():
         stripped = line.strip()
         if stripped and not stripped.startswith("#") and not stripped.startswith("- ") and not stripped.endswith(":"):
@@ -122,7 +131,8 @@ def test_lab_yaml_lists_every_key_with_a_comment() -> None:
 
 
 def test_every_problem_is_named_at_once_with_its_own_origin(tmp_path: Path) -> None:
-    p = write(tmp_path, {"robot": {"servo_gain": 5000}, "task": {"standoff_m": 9}})
+    p = write(tmp_path, {"robot": {"type": "ur_rtde", "servo_gain": 5000}, "task": {"standoff_m": 9},
+                         "gripper": {"type": "robotiq_urcap"}})
     with pytest.raises(ConfigError) as err:
         load_config(p, ["gripper.port=0"])
     text = str(err.value)
@@ -147,3 +157,54 @@ def test_an_empty_config_file_says_it_runs_the_built_in_defaults(tmp_path: Path,
     assert cfg == HandoverConfig()
     assert any(f"config file {empty} is empty" in r.getMessage() and "built-in default" in r.getMessage()
                for r in caplog.records)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "config").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_config_validates_against_the_schema(path: Path) -> None:
+    """Every key and value of every file under config/ is one its backends accept (the loader
+    names every rejected one at once)."""
+    cfg = load_config(path)
+    assert isinstance(cfg, HandoverConfig)
+    dumped = cfg.model_dump(mode="json")
+    assert HandoverConfig.model_validate(dumped) == cfg  # the resolved config (as a run folder keeps it) loads back
+
+
+def test_each_backend_holds_only_its_own_keys(tmp_path: Path) -> None:
+    cfg = load_config(ROOT / "config" / "lab.yaml")
+    assert not hasattr(cfg.robot, "sim_start_joints_rad") and not hasattr(cfg.gripper, "sim_stroke_time_s")
+    assert not hasattr(cfg.cameras, "playback_speed") and not hasattr(cfg.perception.object, "weights")
+    assert cfg.cameras.views[0].serial == "012345678901"
+    sim = load_config(ROOT / "config" / "default.yaml")
+    assert not hasattr(sim.robot, "host") and not hasattr(sim.gripper, "port")
+    assert not hasattr(sim.cameras.views[0], "serial")
+    p = write(tmp_path, {"robot": {"type": "sim", "host": "10.0.0.1"}})
+    with pytest.raises(ConfigError) as err:
+        load_config(p)
+    msg = str(err.value)
+    assert f"{p}: unknown key 'robot.host' in robot (type sim); allowed keys: " in msg
+    assert "sim_start_joints_rad" in msg and "servo_gain" not in msg
+
+
+def test_a_section_without_type_is_its_default_backend(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, {"robot": {"model": "ur5e"}, "perception": {"object": {"cue_ring": False}}}))
+    assert cfg.robot.type == "sim" and cfg.robot.model == "ur5e"
+    assert cfg.perception.object.type == "cues" and cfg.perception.object.cue_ring is False
+
+
+def test_an_unknown_backend_names_the_allowed_ones() -> None:
+    with pytest.raises(ConfigError, match=r"^--set robot\.type: robot\.type = 'ur6': not a backend of robot; use one "
+                                          r"of sim, ur_rtde$"):
+        load_config(None, ["robot.type=ur6"])
+
+
+def test_set_type_switches_the_backend_and_leaves_out_the_files_other_keys() -> None:
+    cfg = load_config(ROOT / "config" / "lab.yaml", ["robot.type=sim", "gripper.type=sim", "cameras.type=recording",
+                                                     "cameras.recording=/tmp/rec", "perception.object.type=fastsam",
+                                                     "perception.object.weights=w.pt"])
+    assert cfg.robot.type == "sim" and cfg.robot.tcp_offset_m == pytest.approx(0.174)
+    assert cfg.gripper.type == "sim" and cfg.cameras.type == "recording" and cfg.cameras.recording == "/tmp/rec"
+    assert cfg.perception.object.type == "fastsam" and cfg.perception.object.weights == "w.pt"
+    assert cfg.perception.object.search_scale == pytest.approx(2.2)
+    # The command line's own keys are still checked against the backend it chose.
+    with pytest.raises(ConfigError, match=r"^--set robot\.host: unknown key 'robot\.host' in robot \(type sim\)"):
+        load_config(ROOT / "config" / "lab.yaml", ["robot.type=sim", "robot.host=10.0.0.9"])

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from perception.cameras.recording import record
-from perception.config import CameraConfig, CamerasConfig
+from perception.config import CameraConfig, ScriptedCamerasConfig
 from tests.perception_rgb.conftest import make_calib
 from tests.perception_rgb.fakes import ArrayCamera
 from tests.perception_rgb.synthetic_hand import scene
@@ -26,7 +26,7 @@ def make_recording(tmp_path: Path) -> Path:
     for k, c in enumerate(calibs):
         imgs = [scene(640, 360, palm_px=60.0, wrist=(320.0 + 3 * i, 260.0), seed=i + 10 * k)[0] for i in range(FRAMES)]
         cams.append(ArrayCamera(c, imgs))
-    cfg = CamerasConfig(views=[CameraConfig(name=c.name, width=640, height=360) for c in calibs])
+    cfg = ScriptedCamerasConfig(views=[CameraConfig(name=c.name, width=640, height=360) for c in calibs])
     out = tmp_path / "rec"
     summary = record(cfg, out, seconds=10.0, cameras=cams)
     assert summary.frames == FRAMES
@@ -61,7 +61,7 @@ def test_a_frame_that_cannot_be_decoded_is_skipped_or_with_strict_ends_the_run(t
     calibs = [make_calib("left", np.array([0.0, 0.8, 0.7]), width=320, height=180, f=230.0),
               make_calib("right", np.array([0.0, -0.8, 0.7]), width=320, height=180, f=230.0)]
     cams = [ArrayCamera(c, [scene(320, 180, palm_px=40.0, seed=i)[0] for i in range(6)]) for c in calibs]
-    cfg = CamerasConfig(views=[CameraConfig(name=c.name, width=320, height=180) for c in calibs], record_format="png")
+    cfg = ScriptedCamerasConfig(views=[CameraConfig(name=c.name, width=320, height=180) for c in calibs], record_format="png")
     rec = tmp_path / "rec"
     record(cfg, rec, seconds=10.0, cameras=cams)
     frames = sorted(p for p in rec.rglob("*.png") if "left" in str(p.relative_to(rec)))

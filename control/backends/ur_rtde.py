@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from control.backends.base import RobotBackend, RobotSample
-from control.config import RobotConfig
+from control.config import URRtdeConfig
 from control.dashboard import DashboardProbe, parse_polyscope_version
 from control.errors import HardwareError
 from control.interface import SafetyStatus
@@ -116,7 +116,7 @@ class URRtdeBackend(RobotBackend):
 
     def __init__(
         self,
-        cfg: RobotConfig,
+        cfg: URRtdeConfig,
         *,
         open_interfaces: OpenFn | None = None,
         probe_version: Callable[[str, float], tuple[int, int] | None] | None = None,

@@ -8,7 +8,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from control.config import GripperConfig
+from control.config import SimGripperConfig
 from control.errors import HardwareError
 from control.interface import Gripper, GripResult
 
@@ -20,7 +20,7 @@ class SimGripper(Gripper):
 
     def __init__(
         self,
-        cfg: GripperConfig,
+        cfg: SimGripperConfig,
         *,
         object_probe: Callable[[], float | None] | None = None,
         clock: Callable[[], float] = time.monotonic,

@@ -18,7 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from control.config import GripperConfig
+from control.config import RobotiqURCapConfig
 from control.errors import HardwareError
 from control.gripper.stroke import width_from_pos
 from control.interface import Gripper, GripResult
@@ -73,7 +73,7 @@ class RobotiqURCapGripper(Gripper):
 
     def __init__(
         self,
-        cfg: GripperConfig,
+        cfg: RobotiqURCapConfig,
         *,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,

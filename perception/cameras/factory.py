@@ -14,7 +14,7 @@ from handover.errors import InputError, NotAvailableError
 from perception.cameras.base import Camera
 from perception.cameras.calibration_file import load_calibration
 from perception.cameras.recording import make_recording_cameras
-from perception.config import CameraConfig, CamerasConfig
+from perception.config import CamerasConfig, RealSenseCamerasConfig, RealSenseViewConfig
 
 # The camera types a simulated world provides.
 WORLD_CAMERA_TYPES = ("scripted", "sim")
@@ -52,7 +52,7 @@ def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monoto
     raise NotAvailableError(f"cameras.type {cfg.type!r} is not one of: scripted, sim, realsense, recording")
 
 
-def make_realsense_camera(view: CameraConfig, cfg: CamerasConfig, *,
+def make_realsense_camera(view: RealSenseViewConfig, cfg: RealSenseCamerasConfig, *,
                           clock: Callable[[], float] = time.monotonic) -> Camera:
     """A live D435i by serial; its calibration file is required and must match the configured size."""
     from perception.cameras.realsense import RealSenseCamera

@@ -24,8 +24,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from handover.configbase import retype
 from handover.types import Observation, StereoFrame
-from perception.config import GraspConfig, ReconstructionConfig
+from perception.config import (DepthReconstructionConfig, GraspConfig, ReconstructionConfig, StereoHOReconstructionConfig,
+                               VisualHullConfig)
 from perception.grasps.antipodal import AntipodalPlanner
 from perception.stereoho.metrics import chamfer_cm2, resample
 from perception.stereoho.synthetic import Part
@@ -157,12 +159,12 @@ def make_backends(rec: ReconstructionConfig, *, stereoho: bool = True) -> dict[s
         return run
 
     out: dict[str, Recon] = {
-        "visual_hull": wrap(make_reconstructor(rec.model_copy(update={"type": "visual_hull", "depth_carving": False}))),
-        "visual_hull+depth": wrap(make_reconstructor(rec.model_copy(update={"type": "visual_hull", "depth_carving": True}))),
-        "depth": wrap(make_reconstructor(rec.model_copy(update={"type": "depth"}))),
+        "visual_hull": wrap(make_reconstructor(retype(rec, VisualHullConfig, depth_carving=False))),
+        "visual_hull+depth": wrap(make_reconstructor(retype(rec, VisualHullConfig, depth_carving=True))),
+        "depth": wrap(make_reconstructor(retype(rec, DepthReconstructionConfig))),
     }
     if stereoho:
-        sho = make_reconstructor(rec.model_copy(update={"type": "stereoho"}))
+        sho = make_reconstructor(retype(rec, StereoHOReconstructionConfig))
         out["stereoho_raw"] = raw_stereoho(sho)
         out["stereoho"] = wrap(sho)
     return out

@@ -137,7 +137,7 @@ def test_bad_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 def test_realsense_not_connected_is_a_hardware_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("pyrealsense2")
     cfg = tmp_path / "lab.yaml"
-    cfg.write_text("cameras:\n  views:\n    - {name: left, serial: '000000000000'}\n")
+    cfg.write_text("cameras:\n  type: realsense\n  views:\n    - {name: left, serial: '000000000000'}\n")
     rc, err = run(capsys, "capture", "--config", str(cfg), "--camera", "left", "--out", str(tmp_path / "x"))
     assert rc == 3 and one_sentence(err), err
     assert "RealSense 000000000000" in err or "pyrealsense2" in err

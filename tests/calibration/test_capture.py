@@ -26,7 +26,7 @@ from tests.calibration.synthetic import BOARD, Dataset, look_at
 @pytest.fixture
 def lab_config(tmp_path: Path) -> Path:
     p = tmp_path / "lab.yaml"
-    p.write_text("cameras:\n  views:\n    - {name: left, serial: '111'}\n    - {name: right, serial: '222'}\n", encoding="utf-8")
+    p.write_text("cameras:\n  type: realsense\n  views:\n    - {name: left, serial: '111'}\n    - {name: right, serial: '222'}\n", encoding="utf-8")
     return p
 
 

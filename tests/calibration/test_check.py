@@ -68,7 +68,7 @@ def test_live_check(e2h: Dataset, e2h_cal: Path, tmp_path: Path, capsys: pytest.
     robot = FakeRobot(start_pose(e2h))
     cam = FakeCamera("left", robot, e2h.X, e2h.Y)
     cfg = tmp_path / "lab.yaml"
-    cfg.write_text("cameras:\n  views:\n    - {name: left, serial: '111'}\n")
+    cfg.write_text("cameras:\n  type: realsense\n  views:\n    - {name: left, serial: '111'}\n")
     board = tmp_path / "board.yaml"
     board.write_text(yaml.safe_dump(BOARD.to_dict()))
     answers = iter(["", "", "q"])

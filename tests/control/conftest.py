@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
+from handover.configbase import backend_config
 from control.config import ControlConfig, RobotConfig, SafetyConfig, WorkspaceBox
 from control.factory import make_arm
 from control.servo import ServoArm
@@ -23,7 +24,7 @@ def sim_arm(*, robot: dict | None = None, control: dict | None = None, safety: d
     r.update(robot or {})
     s = dict(workspace=BOX)
     s.update(safety or {})
-    return make_arm(RobotConfig(**r), ControlConfig(**(control or {})), SafetyConfig(**s))  # type: ignore[arg-type]
+    return make_arm(backend_config(RobotConfig, **r), ControlConfig(**(control or {})), SafetyConfig(**s))  # type: ignore[arg-type]
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import socket
 import threading
 import time
 
-from control.config import GripperConfig, RobotConfig
+from control.config import RobotiqURCapConfig, SimGripperConfig, SimRobotConfig, URRtdeConfig
 from control.dashboard import parse_polyscope_version
 from control.doctor import _check_robot, check_devices
 from tests.control.fake_urcap import FakeGripperBehaviour, FakeURCap
@@ -14,7 +14,7 @@ from tests.control.test_gripper import closed_port
 
 
 def test_sim_devices_pass_trivially() -> None:
-    results = check_devices(RobotConfig(type="sim"), GripperConfig(type="sim"))
+    results = check_devices(SimRobotConfig(), SimGripperConfig())
     assert all(r.ok for r in results)
     assert all("simulated" in r.detail for r in results)
 
@@ -22,7 +22,7 @@ def test_sim_devices_pass_trivially() -> None:
 def test_unreachable_devices_fail_fast_with_one_sentence_each() -> None:
     t0 = time.monotonic()
     results = check_devices(
-        RobotConfig(type="ur_rtde", host="127.0.0.1"), GripperConfig(type="robotiq_urcap", host="127.0.0.1", port=closed_port())
+        URRtdeConfig(host="127.0.0.1"), RobotiqURCapConfig(host="127.0.0.1", port=closed_port())
     )
     assert time.monotonic() - t0 < 5.0
     assert [r.ok for r in results] == [False, False]
@@ -32,11 +32,11 @@ def test_unreachable_devices_fail_fast_with_one_sentence_each() -> None:
 
 def test_gripper_activated_or_not() -> None:
     with FakeURCap(FakeGripperBehaviour(start_active=True)) as srv:
-        results = check_devices(RobotConfig(type="sim"), GripperConfig(type="robotiq_urcap", port=srv.port))
+        results = check_devices(SimRobotConfig(), RobotiqURCapConfig(port=srv.port))
         assert all(r.ok for r in results)
         assert not any(line.startswith("SET") for line in srv.lines)  # read only
     with FakeURCap() as srv:
-        results = check_devices(RobotConfig(type="sim"), GripperConfig(type="robotiq_urcap", port=srv.port))
+        results = check_devices(SimRobotConfig(), RobotiqURCapConfig(port=srv.port))
         activated = [r for r in results if r.name == "gripper activated"][0]
         assert not activated.ok and "activate it" in activated.detail
 
@@ -80,7 +80,7 @@ def test_robot_checks_read_remote_control_and_modes() -> None:
             "safetystatus": "Safetystatus: PROTECTIVE_STOP",
         }
     )
-    results = {r.name: r for r in _check_robot(RobotConfig(type="ur_rtde", host="127.0.0.1"), 2.0, port=dash.port)}
+    results = {r.name: r for r in _check_robot(URRtdeConfig(host="127.0.0.1"), 2.0, port=dash.port)}
     assert results["robot reachable"].ok and "5.11" in results["robot reachable"].detail
     assert not results["remote control"].ok and "Remote Control is off" in results["remote control"].detail
     assert results["robot mode"].ok

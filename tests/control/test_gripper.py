@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from control.config import GripperConfig
+from handover.configbase import backend_config
+from control.config import GripperConfig, RobotiqURCapConfig, SimGripperConfig
 from control.errors import HardwareError
 from control.factory import make_gripper
 from control.gripper.sim import SimGripper
@@ -29,11 +30,11 @@ def fake(line_end: bytes, **behaviour: object) -> FakeURCap:
 def _cfg(port: int, **kw: object) -> GripperConfig:
     base = dict(type="robotiq_urcap", host="127.0.0.1", port=port, timeout_s=1.0, activate_timeout_s=0.5, connect_timeout_s=0.5, poll_interval_s=0.005)
     base.update(kw)
-    return GripperConfig(**base)  # type: ignore[arg-type]
+    return backend_config(GripperConfig, **base)  # type: ignore[arg-type]
 
 
 def test_width_mapping_round_trip() -> None:
-    cfg = GripperConfig(open_pos=3, closed_pos=228)
+    cfg = RobotiqURCapConfig(open_pos=3, closed_pos=228)
     assert width_from_pos(3, cfg) == pytest.approx(0.085)
     assert width_from_pos(228, cfg) == pytest.approx(0.0)
     assert width_from_pos(255, cfg) == 0.0  # past closed clips to zero
@@ -174,7 +175,7 @@ class FakeTime:
 def test_sim_gripper_stroke_time_and_object_probe() -> None:
     ft = FakeTime()
     width: list[float | None] = [0.03]
-    cfg = GripperConfig(sim_stroke_time_s=0.6)
+    cfg = SimGripperConfig(sim_stroke_time_s=0.6)
     g = SimGripper(cfg, object_probe=lambda: width[0], clock=ft.clock, sleep=ft.sleep)
     with pytest.raises(HardwareError, match="activate"):
         g.grasp()
@@ -193,7 +194,7 @@ def test_sim_gripper_stroke_time_and_object_probe() -> None:
 
 def test_sim_gripper_width_during_a_move() -> None:
     ft = FakeTime()
-    cfg = GripperConfig(sim_stroke_time_s=1.0)
+    cfg = SimGripperConfig(sim_stroke_time_s=1.0)
     seen: list[float] = []
 
     def sleep(dt: float) -> None:

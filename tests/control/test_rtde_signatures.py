@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from control.backends.ur_rtde import URRtdeBackend
-from control.config import RobotConfig
+from control.config import URRtdeConfig
 from control.errors import HardwareError
 from tests.control.fake_rtde import REAL_CONTROL, REAL_RECEIVE, FakeControl, FakeReceive, FakeRobot
 from tests.control.rtde_signatures import check_call, overloads, public_methods
@@ -192,7 +192,7 @@ def test_the_fake_accepts_the_calls_the_backend_makes() -> None:
 
 # ----------------------------------------------------------------------------- False returns
 def _backend(robot: FakeRobot) -> URRtdeBackend:
-    cfg = RobotConfig(type="ur_rtde", host="127.0.0.1", controller="cb3", connect_timeout_s=1.0,
+    cfg = URRtdeConfig(host="127.0.0.1", controller="cb3", connect_timeout_s=1.0,
                       connect_backoff_s=0.01, connect_retries=2)
     return URRtdeBackend(cfg, open_interfaces=lambda h, hz: (FakeControl(robot), FakeReceive(robot)),
                          sleep=lambda _s: None)

@@ -9,7 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from control.config import ControlConfig, RobotConfig, SafetyConfig
+from handover.configbase import backend_config
+from control.config import ControlConfig, RobotConfig, SafetyConfig, URRtdeConfig
 from control.backends.ur_rtde import URRtdeBackend
 from control.errors import HardwareError
 from control.factory import make_arm
@@ -22,7 +23,7 @@ from tests.control.fake_rtde import FakeControl, FakeReceive, FakeRobot
 def _cfg(**kw: object) -> RobotConfig:
     base = dict(type="ur_rtde", host="127.0.0.1", controller="cb3", connect_timeout_s=1.5, connect_backoff_s=0.05)
     base.update(kw)
-    return RobotConfig(**base)  # type: ignore[arg-type]
+    return backend_config(RobotConfig, **base)  # type: ignore[arg-type]
 
 
 def _fake_arm(robot: FakeRobot, **cfg: object) -> ServoArm:
@@ -36,7 +37,7 @@ def test_closed_port_fails_with_a_clear_error_within_2_s() -> None:
     with socket.socket() as s:
         if s.connect_ex(("127.0.0.1", 30004)) == 0:
             pytest.skip("something listens on 127.0.0.1:30004")
-    arm = make_arm(RobotConfig(type="ur_rtde", host="127.0.0.1"), ControlConfig(), SafetyConfig())
+    arm = make_arm(URRtdeConfig(host="127.0.0.1"), ControlConfig(), SafetyConfig())
     t0 = time.monotonic()
     with pytest.raises(HardwareError) as err:
         arm.start()

@@ -7,17 +7,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from perception.config import ReconstructionConfig
+from perception.config import DepthReconstructionConfig, VisualHullConfig
 from perception.reconstruction import make_reconstructor
 from tests.perception.synthetic import Scene, sdf_wrist
 
-VOXEL_M = ReconstructionConfig().voxel_m
+VOXEL_M = VisualHullConfig().voxel_m
 
 
 @pytest.mark.parametrize("scene_name", ["cup_scene", "box_scene"])
 def test_depth_backend_reproduces_the_visible_surface(scene_name: str, request: pytest.FixtureRequest) -> None:
     scene: Scene = request.getfixturevalue(scene_name)
-    res = make_reconstructor(ReconstructionConfig(type="depth")).reconstruct(scene.frame, scene.obs)
+    res = make_reconstructor(DepthReconstructionConfig()).reconstruct(scene.frame, scene.obs)
     assert res.ok, res.reason
     rec = res.reconstruction
     assert rec.backend == "depth"
@@ -33,7 +33,7 @@ def test_depth_backend_reproduces_the_visible_surface(scene_name: str, request: 
 def test_depth_backend_without_depth_says_why(cup_scene: Scene) -> None:
     frames = tuple(dataclasses.replace(f, depth_m=None) for f in cup_scene.frame.frames)
     frame = dataclasses.replace(cup_scene.frame, frames=frames)
-    res = make_reconstructor(ReconstructionConfig(type="depth")).reconstruct(frame, cup_scene.obs)
+    res = make_reconstructor(DepthReconstructionConfig()).reconstruct(frame, cup_scene.obs)
     assert not res.ok and "no view gives depth" in res.reason
 
 
@@ -41,7 +41,7 @@ def test_depth_backend_with_one_depth_camera(cup_scene: Scene) -> None:
     """The paper's DB: depth from the left camera only, checked against both views' masks."""
     frames = (cup_scene.frame.frames[0], dataclasses.replace(cup_scene.frame.frames[1], depth_m=None))
     frame = dataclasses.replace(cup_scene.frame, frames=frames)
-    res = make_reconstructor(ReconstructionConfig(type="depth")).reconstruct(frame, cup_scene.obs)
+    res = make_reconstructor(DepthReconstructionConfig()).reconstruct(frame, cup_scene.obs)
     assert res.ok, res.reason
     assert np.abs(sdf_wrist(cup_scene.object, res.reconstruction.object_points_wrist)).max() < 0.5 * VOXEL_M
 
@@ -54,7 +54,7 @@ def test_invalid_depth_readings_are_ignored(cup_scene: Scene) -> None:
         depth[1::4] = 0.0  # "no data" in RealSense's convention
         frames.append(dataclasses.replace(f, depth_m=depth))
     frame = dataclasses.replace(cup_scene.frame, frames=tuple(frames))
-    res = make_reconstructor(ReconstructionConfig(type="depth")).reconstruct(frame, cup_scene.obs)
+    res = make_reconstructor(DepthReconstructionConfig()).reconstruct(frame, cup_scene.obs)
     assert res.ok, res.reason
     assert np.all(np.isfinite(res.reconstruction.object_points_wrist))
     assert np.abs(sdf_wrist(cup_scene.object, res.reconstruction.object_points_wrist)).max() < 0.5 * VOXEL_M

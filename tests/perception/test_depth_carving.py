@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation
 
-from perception.config import ReconstructionConfig
+from handover.configbase import backend_config
+from perception.config import ReconstructionConfig, VisualHullConfig
 from perception.reconstruction import gather_views
 from perception.reconstruction.visual_hull import DepthCarving, HullOccupancy, VisualHullReconstructor, carve
 from tests.perception.synthetic import (
@@ -32,7 +33,7 @@ CELL_EYES_M = {"left": np.array([0.05, 0.80, 0.70]), "right": np.array([0.05, -0
 # The sim's wrist at handover location 1: turned to face the robot (wrist x, y = base -x, -y), z up.
 CELL_T_BASE_WRIST = pose((0.0, 0.0, np.pi), (0.655, -0.01, 0.304))
 TEA_BOX_M = (0.125, 0.07, 0.13)  # depth x, width y (the gripper's closing axis), height z
-VOXEL_M = ReconstructionConfig().voxel_m
+VOXEL_M = VisualHullConfig().voxel_m
 # The width is measured above this height in the wrist frame: lower down, object voxels that sit
 # against the palm's sides (kept by occlusion-aware carving) are as wide as the hand.
 ABOVE_PALM_M = HAND_BOX_M[2] / 2 + 0.03
@@ -60,7 +61,7 @@ def _with_depth(scene: Scene, depth_of: dict[str, np.ndarray | None]) -> Scene:
 def _carve(scene: Scene, **cfg: object) -> HullOccupancy:
     views, reason = gather_views(scene.frame, scene.obs)
     assert views, reason
-    return VisualHullReconstructor(ReconstructionConfig(**cfg)).carve(views, scene.T_base_wrist)
+    return VisualHullReconstructor(backend_config(ReconstructionConfig, **cfg)).carve(views, scene.T_base_wrist)
 
 
 def _width_y_m(occ: HullOccupancy) -> float:
@@ -140,9 +141,9 @@ def test_switch_off_and_views_without_depth(cell_box: Scene) -> None:
 
 def test_carve_with_and_without_coarse_to_fine_agree(cell_box: Scene) -> None:
     views, _ = gather_views(cell_box.frame, cell_box.obs)
-    depth = DepthCarving.from_config(ReconstructionConfig())
+    depth = DepthCarving.from_config(VisualHullConfig())
     assert depth is not None
-    fine = carve(VisualHullReconstructor(ReconstructionConfig()).grid, views, cell_box.T_base_wrist,
+    fine = carve(VisualHullReconstructor(VisualHullConfig()).grid, views, cell_box.T_base_wrist,
                  coarse_to_fine=False, depth=depth)
     coarse = _carve(cell_box)
     np.testing.assert_array_equal(fine.object, coarse.object)
@@ -151,7 +152,7 @@ def test_carve_with_and_without_coarse_to_fine_agree(cell_box: Scene) -> None:
 
 def test_reconstruct_uses_the_frame_depth(cell_box: Scene) -> None:
     """End to end: the reconstruction's object cloud is narrow enough to grasp across y."""
-    for cfg, narrow in ((ReconstructionConfig(), True), (ReconstructionConfig(depth_carving=False), False)):
+    for cfg, narrow in ((VisualHullConfig(), True), (VisualHullConfig(depth_carving=False), False)):
         res = VisualHullReconstructor(cfg).reconstruct(cell_box.frame, cell_box.obs)
         assert res.ok, res.reason
         pts = res.reconstruction.object_points_wrist
@@ -165,9 +166,9 @@ def test_wrong_size_depth_is_an_input_error(cell_box: Scene) -> None:
 
     bad = _with_depth(cell_box, {"left": np.zeros((10, 10), np.float32)})
     with pytest.raises(ReconstructionInputError, match="depth"):
-        VisualHullReconstructor(ReconstructionConfig()).reconstruct(bad.frame, bad.obs)
+        VisualHullReconstructor(VisualHullConfig()).reconstruct(bad.frame, bad.obs)
 
 
 def test_config_rejects_a_non_positive_margin() -> None:
     with pytest.raises(ValueError, match="depth_carve_margin_m"):
-        ReconstructionConfig(depth_carve_margin_m=0.0)
+        VisualHullConfig(depth_carve_margin_m=0.0)

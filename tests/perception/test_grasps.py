@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from handover.types import invert, transform_points
-from perception.config import GraspConfig, ReconstructionConfig
+from perception.config import GraspConfig, VisualHullConfig
 from perception.grasps import AntipodalPlanner, points_in_box
 from perception.reconstruction import make_reconstructor
 from tests.perception.synthetic import Box, Cylinder, Scene, pose, surface_points_wrist
@@ -78,7 +78,7 @@ def test_no_object_point_reaches_the_palm() -> None:
 
 
 def test_grasps_on_the_reconstructed_hull(cup_scene: Scene) -> None:
-    rec = make_reconstructor(ReconstructionConfig()).reconstruct(cup_scene.frame, cup_scene.obs).reconstruction
+    rec = make_reconstructor(VisualHullConfig()).reconstruct(cup_scene.frame, cup_scene.obs).reconstruction
     gs = AntipodalPlanner(CFG).plan(rec.object_points_wrist, rec.hand_points_wrist)
     assert len(gs) >= 1, gs.reason
     _check_frames(gs)

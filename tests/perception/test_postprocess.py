@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from handover.types import Reconstruction
-from perception.config import ReconstructionConfig
+from perception.config import VisualHullConfig
 from perception.geometry_utils import T_cam_frame, project_points
 from perception.reconstruction import (
     ReconstructionResult,
@@ -67,7 +67,7 @@ def _rec(quality_per_term: float, n_views: int = 2, t_s: float = 0.0) -> Reconst
 
 
 def test_tracker_keeps_the_best_and_resets() -> None:
-    tracker = ReconstructionTracker.from_config(ReconstructionConfig(keep_quality=2.1, reset_after_failures=3))
+    tracker = ReconstructionTracker.from_config(VisualHullConfig(keep_quality=2.1, reset_after_failures=3))
     first = _rec(0.3)
     assert tracker.update(ReconstructionResult(first)) is first  # nothing kept yet: take it
     better = _rec(0.4)

@@ -7,7 +7,7 @@ import pytest
 
 from handover.geometry import pose_distance
 from handover.types import GraspSet
-from perception.config import GraspConfig
+from perception.config import GraspConfig, VisualHullConfig
 from perception.grasps import FLIP_Z, GraspSelector, grasps_in_base
 from tests.perception.synthetic import pose
 
@@ -120,12 +120,12 @@ def test_no_choice_says_why() -> None:
 
 
 def test_end_to_end_choice_follows_the_moving_hand(cup_scene) -> None:
-    from perception.config import ReconstructionConfig
+    from perception.config import GraspConfig, VisualHullConfig
     from perception.grasps import AntipodalPlanner
     from perception.reconstruction import ReconstructionTracker, make_reconstructor
 
-    tracker = ReconstructionTracker.from_config(ReconstructionConfig())
-    rec = tracker.update(make_reconstructor(ReconstructionConfig()).reconstruct(cup_scene.frame, cup_scene.obs))
+    tracker = ReconstructionTracker.from_config(VisualHullConfig())
+    rec = tracker.update(make_reconstructor(VisualHullConfig()).reconstruct(cup_scene.frame, cup_scene.obs))
     gs = AntipodalPlanner(CFG).plan(rec.object_points_wrist, rec.hand_points_wrist, t_s=rec.t_s)
     assert len(gs) > 0, gs.reason
     sel = GraspSelector(CFG)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation
 
-from perception.config import ReconstructionConfig
+from handover.configbase import backend_config
+from perception.config import ReconstructionConfig, VisualHullConfig
 from perception.geometry_utils import T_cam_frame, pixel_indices, project_points
 from perception.reconstruction import gather_views, make_reconstructor
 from perception.reconstruction.visual_hull import HullOccupancy, VisualHullReconstructor, VoxelGrid, carve
@@ -21,7 +22,7 @@ VOLUME_BOUND = 2.5
 
 
 def _carve(scene: Scene, **cfg) -> tuple[VisualHullReconstructor, HullOccupancy]:
-    rec = VisualHullReconstructor(ReconstructionConfig(**cfg))
+    rec = VisualHullReconstructor(backend_config(ReconstructionConfig, **cfg))
     views, reason = gather_views(scene.frame, scene.obs)
     assert views, reason
     return rec, rec.carve(views, scene.T_base_wrist)
@@ -71,14 +72,14 @@ def test_plain_carving_is_tighter_than_occlusion_aware(cup_scene: Scene) -> None
 
 def test_reconstruct_gives_wrist_frame_clouds_and_quality(cup_scene: Scene) -> None:
     # Masks only (the scene carries depth; tests/perception/test_depth_carving.py covers that path).
-    res = make_reconstructor(ReconstructionConfig(depth_carving=False)).reconstruct(cup_scene.frame, cup_scene.obs)
+    res = make_reconstructor(VisualHullConfig(depth_carving=False)).reconstruct(cup_scene.frame, cup_scene.obs)
     assert res.ok, res.reason
     rec = res.reconstruction
     assert rec.backend == "visual_hull" and rec.t_s == cup_scene.frame.t_s
     assert set(rec.ious) == {"left/hand", "left/object", "right/hand", "right/object"}
     assert all(0.5 < v <= 1.0 for v in rec.ious.values()), rec.ious
     assert rec.quality == pytest.approx(sum(rec.ious.values()))
-    assert rec.quality >= ReconstructionConfig().keep_quality
+    assert rec.quality >= VisualHullConfig().keep_quality
     # The object cloud lies on the cup (within the hull's over-estimation), in the wrist frame.
     centre = cup_scene.object.T_wrist_shape[:3, 3]
     assert np.linalg.norm(rec.object_points_wrist.mean(axis=0) - centre) < 0.02
@@ -89,7 +90,7 @@ def test_reconstruct_gives_wrist_frame_clouds_and_quality(cup_scene: Scene) -> N
 def test_single_view_and_three_views() -> None:
     one = make_scene()
     one = dataclasses.replace(one, obs=dataclasses.replace(one.obs, views=one.obs.views[:1]))
-    res = make_reconstructor(ReconstructionConfig()).reconstruct(one.frame, one.obs)
+    res = make_reconstructor(VisualHullConfig()).reconstruct(one.frame, one.obs)
     assert res.ok, res.reason
     assert set(res.reconstruction.ious) == {"left/hand", "left/object"}
 
@@ -97,11 +98,11 @@ def test_single_view_and_three_views() -> None:
     target = transform_points(two.T_base_wrist @ two.object.T_wrist_shape, np.zeros((1, 3)))[0]
     front = camera("front", target + np.array([-0.85, 0.0, 0.25]), target)
     three = make_scene(calibs=(*two.calibs, front))
-    rec3 = make_reconstructor(ReconstructionConfig()).reconstruct(three.frame, three.obs)
+    rec3 = make_reconstructor(VisualHullConfig()).reconstruct(three.frame, three.obs)
     assert rec3.ok, rec3.reason
     assert len(rec3.reconstruction.ious) == 6
     # A third view carves more: fewer object points than with two views.
-    rec2 = make_reconstructor(ReconstructionConfig()).reconstruct(two.frame, two.obs)
+    rec2 = make_reconstructor(VisualHullConfig()).reconstruct(two.frame, two.obs)
     assert len(rec3.reconstruction.object_points_wrist) < len(rec2.reconstruction.object_points_wrist)
 
 

@@ -19,7 +19,9 @@ from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamer
 from perception.cameras.recording import (RecordingWriter, load_recording, make_recording_cameras, record,
                                           recording_entry, write_recording_yaml)
 from perception.cameras.timebase import PlaybackTimebase
-from perception.config import CamerasConfig, CameraConfig
+from handover.configbase import retype
+from perception.config import (CameraConfig, RealSenseCamerasConfig, RealSenseViewConfig, RecordingCamerasConfig,
+                               ScriptedCamerasConfig)
 from tests.perception_rgb.fakes import ArrayCamera, FakeLiveDevice
 
 rs = pytest.importorskip("pyrealsense2")
@@ -126,7 +128,7 @@ def test_realsense_recording_of_the_wrong_size(tmp_path, small_stereo):
 @pytest.mark.parametrize("fmt", ["mp4", "png"])
 def test_folder_recording_roundtrip(tmp_path, small_stereo, fmt):
     cams = [ArrayCamera(c, images(8, 160, 120, 5 * k)) for k, c in enumerate(small_stereo)]
-    cfg = CamerasConfig(views=[CameraConfig(name=c.name, width=160, height=120) for c in small_stereo],
+    cfg = ScriptedCamerasConfig(views=[CameraConfig(name=c.name, width=160, height=120) for c in small_stereo],
                         record_format=fmt)
     summary = record(cfg, tmp_path / "rec", seconds=5.0, cameras=cams)
     assert summary.frames == 8 and summary.stopped_by.endswith("end of stream")
@@ -159,20 +161,19 @@ def test_paced_playback_follows_the_recorded_rate(tmp_path, small_stereo):
 
 def test_factory_recording_type(tmp_path, small_stereo):
     cams = [ArrayCamera(c, images(3, 160, 120)) for c in small_stereo]
-    cfg = CamerasConfig(views=[CameraConfig(name=c.name, width=160, height=120) for c in small_stereo],
+    cfg = ScriptedCamerasConfig(views=[CameraConfig(name=c.name, width=160, height=120) for c in small_stereo],
                         record_format="png")
     record(cfg, tmp_path / "r", cameras=cams)
-    play = make_cameras(cfg.model_copy(update={"type": "recording", "recording": str(tmp_path / "r"),
-                                               "playback_speed": 0.0}))
+    play = make_cameras(retype(cfg, RecordingCamerasConfig, recording=str(tmp_path / "r"), playback_speed=0.0))
     assert [c.name for c in play] == ["left", "right"]
     with pytest.raises(InputError, match="cameras.recording"):
-        make_cameras(cfg.model_copy(update={"type": "recording"}))
+        make_cameras(retype(cfg, RecordingCamerasConfig))
 
 
 # ------------------------------------------------------------------ bad recordings
 def _folder(tmp_path: Path, small_stereo, **change) -> Path:
     cams = [ArrayCamera(c, images(2, 160, 120)) for c in small_stereo]
-    cfg = CamerasConfig(views=[CameraConfig(name=c.name, width=160, height=120) for c in small_stereo],
+    cfg = ScriptedCamerasConfig(views=[CameraConfig(name=c.name, width=160, height=120) for c in small_stereo],
                         record_format="png")
     root = tmp_path / "rec"
     record(cfg, root, cameras=cams)
@@ -275,16 +276,18 @@ def test_live_camera_reconnects_after_a_usb_drop(stereo):
 def test_realsense_config_needs_serials_and_calibration(tmp_path):
     from pydantic import ValidationError
 
+    with pytest.raises(ValidationError, match="views"):
+        RealSenseCamerasConfig()  # live cameras have no built-in views
     with pytest.raises(ValidationError, match="serial"):
-        CamerasConfig(type="realsense")
-    cfg = CamerasConfig(type="realsense", views=[CameraConfig(name="left", serial="1", width=1280, height=720)])
+        RealSenseCamerasConfig.model_validate({"views": [{"name": "left"}]})
+    cfg = RealSenseCamerasConfig(views=[RealSenseViewConfig(name="left", serial="1", width=1280, height=720)])
     with pytest.raises(InputError, match="calibration is required"):
         make_cameras(cfg)
     from perception.cameras.calibration_file import save_calibration
     from tests.perception_rgb.conftest import make_calib
 
     save_calibration(tmp_path / "l.yaml", make_calib("left", [0.2, 0.9, 0.6], 640, 480))
-    cfg = CamerasConfig(type="realsense", views=[CameraConfig(name="left", serial="1", width=1280, height=720,
+    cfg = RealSenseCamerasConfig(views=[RealSenseViewConfig(name="left", serial="1", width=1280, height=720,
                                                               calibration=str(tmp_path / "l.yaml"))])
     with pytest.raises(InputError, match="is for 640x480"):
         make_cameras(cfg)

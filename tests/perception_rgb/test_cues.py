@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from perception.config import HandConfig, ObjectConfig
+from perception.config import CuesObjectConfig, HandConfig
 from perception.hands.base import HandDetection, box_from_landmarks
 from perception.hands.mask import hand_silhouette
 from perception.objects.cues import Candidate, CueObjects, ViewCues
@@ -28,24 +28,24 @@ def _hand_with_cup_beside(seed: int = 0):
 
 def test_a_cup_beside_the_hand_is_found_all_round_and_not_beyond_the_fingertips():
     img, hand, hand_mask, cup = _hand_with_cup_beside()
-    ring = CueObjects(ObjectConfig()).candidates(img, hand, hand_mask, ViewCues())
+    ring = CueObjects(CuesObjectConfig()).candidates(img, hand, hand_mask, ViewCues())
     assert ring and np.linalg.norm(np.asarray(ring[0].centroid_px) - cup) < 6.0
     det = ring[0].mask()
     assert det is not None and det.mask.shape == (480, 640) and det.mask[300, 262]  # the full-image mask
-    disc = CueObjects(ObjectConfig(cue_ring=False)).candidates(img, hand, hand_mask, ViewCues())
+    disc = CueObjects(CuesObjectConfig(cue_ring=False)).candidates(img, hand, hand_mask, ViewCues())
     assert not disc or np.linalg.norm(np.asarray(disc[0].centroid_px) - cup) > 15.0
 
 
 def test_the_tracked_position_follows_the_hand():
     img, hand, hand_mask, cup = _hand_with_cup_beside()
-    seg = CueObjects(ObjectConfig())
+    seg = CueObjects(CuesObjectConfig())
     best = seg.candidates(img, hand, hand_mask, ViewCues())[0]
     seg.update_track(hand, best)
     shifted = HandDetection(hand.landmarks_px + 30.0, None, "right", 0.9,
                             tuple(v + 30.0 for v in hand.box))  # type: ignore[arg-type]
     c, r = seg.predicted(shifted)
     np.testing.assert_allclose(c, np.asarray(best.centroid_px) + 30.0, atol=1e-6)
-    for _ in range(ObjectConfig().track_frames + 1):
+    for _ in range(CuesObjectConfig().track_frames + 1):
         seg.update_track(None, None)
     assert seg.predicted(shifted) is None
 
@@ -62,9 +62,9 @@ def test_the_stereo_choice_takes_the_pair_that_is_one_object(stereo):
         other = uv[1] + (40.0 if k else -40.0)  # a distractor that does not triangulate onto the arm
         cands.append([Candidate((0, 0, 1, 1), np.zeros((1, 1), bool), tuple(other), 5000.0, 0.2),
                       Candidate((0, 0, 1, 1), np.zeros((1, 1), bool), tuple(uv[0]), area, 0.9)])
-    cfg = ObjectConfig()
+    cfg = CuesObjectConfig()
     assert choose_pair(stereo, cands, cfg, 5.0, hand_centre_base=cup + 0.05) == [1, 1]
-    assert choose_pair(stereo, cands, ObjectConfig(cue_stereo=False), 5.0) == [0, 0]
+    assert choose_pair(stereo, cands, CuesObjectConfig(cue_stereo=False), 5.0) == [0, 0]
 
 
 def test_the_robot_cue_masks_the_gripper_and_keeps_it_out_of_the_candidates(stereo):
@@ -84,5 +84,5 @@ def test_the_robot_cue_masks_the_gripper_and_keeps_it_out_of_the_candidates(ster
     img, hand, hand_mask, cup = _hand_with_cup_beside()
     robot = np.zeros((480, 640), bool)
     robot[270:330, 240:285] = True  # the gripper over the cup
-    cands = CueObjects(ObjectConfig()).candidates(img, hand, hand_mask, ViewCues(robot_mask=robot))
+    cands = CueObjects(CuesObjectConfig()).candidates(img, hand, hand_mask, ViewCues(robot_mask=robot))
     assert not cands or np.linalg.norm(np.asarray(cands[0].centroid_px) - cup) > 15.0

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from handover.configbase import backend_config
 from handover.errors import InputError, NotAvailableError
 from perception.config import HandConfig, ObjectConfig
 from perception.hands.base import HandDetection, box_from_landmarks
@@ -72,7 +73,7 @@ def small_cfg(weights: str, **kw) -> ObjectConfig:
                 doh100_hand_thresh=1e-4, doh100_object_thresh=1e-4, doh100_min_hand_iou=0.0,
                 min_area_ratio=0.001, max_area_ratio=100.0)
     base.update(kw)
-    return ObjectConfig(**base)
+    return backend_config(ObjectConfig, **base)
 
 
 @pytest.fixture(scope="module")

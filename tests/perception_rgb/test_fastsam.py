@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from handover.errors import InputError
-from perception.config import HandConfig, ObjectConfig
+from perception.config import FastSAMObjectConfig, HandConfig
 from perception.hands.base import HandDetection, box_from_landmarks
 from perception.hands.mask import hand_silhouette
 from perception.objects.base import search_region
@@ -62,7 +62,7 @@ def test_a_random_fastsam_checkpoint_segments_through_ultralytics(fastsam_file):
     from perception.objects import make_object_segmenter
 
     # A random model's confidences are low: a low threshold keeps its masks as candidates.
-    cfg = ObjectConfig(type="fastsam", weights=str(fastsam_file), fastsam_imgsz=320, fastsam_conf=0.001,
+    cfg = FastSAMObjectConfig(weights=str(fastsam_file), fastsam_imgsz=320, fastsam_conf=0.001,
                        min_area_ratio=0.001, max_area_ratio=100.0)
     seg = make_object_segmenter(cfg)
     assert type(seg.model).__name__ == "FastSAM" and seg.model.task == "segment"
@@ -83,7 +83,7 @@ def test_a_random_fastsam_checkpoint_segments_through_ultralytics(fastsam_file):
 def test_a_box_outside_the_image_gives_nothing(fastsam_file):
     from perception.objects.fastsam import FastSAMObjects
 
-    seg = FastSAMObjects(ObjectConfig(type="fastsam", weights=str(fastsam_file), fastsam_imgsz=160))
+    seg = FastSAMObjects(FastSAMObjectConfig(weights=str(fastsam_file), fastsam_imgsz=160))
     img, hand, hand_mask = _hand()
     assert seg.segment_in_box(img, (400.0, 300.0, 500.0, 400.0), hand, hand_mask) is None
 

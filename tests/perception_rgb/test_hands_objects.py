@@ -7,7 +7,7 @@ import pytest
 
 from handover.errors import InputError, NotAvailableError
 from handover.types import CameraFrame, StereoFrame
-from perception.config import HandConfig, ObjectConfig, PerceptionConfig
+from perception.config import Doh100ObjectConfig, FastSAMObjectConfig, HandConfig, PerceptionConfig
 from perception.hands.base import box_from_landmarks
 from perception.hands.mask import hand_silhouette
 from perception.hands.pose import refine_wrist_by_triangulation, wrist_frame_from_points, wrist_pose_pnp
@@ -256,19 +256,19 @@ def test_optional_backends_say_what_to_configure(tmp_path):
     from perception.objects import make_object_segmenter
 
     with pytest.raises(NotAvailableError, match="perception.object.weights"):
-        make_object_segmenter(ObjectConfig(type="fastsam"))
+        make_object_segmenter(FastSAMObjectConfig())
     w = tmp_path / "FastSAM-s.pt"
     w.write_bytes(b"x")
     # Without ultralytics: which package; with it: the file is not a checkpoint.
     with pytest.raises(InputError, match="needs the ultralytics package|is not a FastSAM checkpoint"):
-        make_object_segmenter(ObjectConfig(type="fastsam", weights=str(w)))
+        make_object_segmenter(FastSAMObjectConfig(weights=str(w)))
     with pytest.raises(InputError, match="does not exist"):
-        make_object_segmenter(ObjectConfig(type="fastsam", weights=str(tmp_path / "none.pt")))
-    for cfg in (ObjectConfig(type="fastsam", weights=str(tmp_path)), ObjectConfig(type="doh100", weights=str(tmp_path))):
+        make_object_segmenter(FastSAMObjectConfig(weights=str(tmp_path / "none.pt")))
+    for cfg in (FastSAMObjectConfig(weights=str(tmp_path)), Doh100ObjectConfig(weights=str(tmp_path))):
         with pytest.raises(InputError, match=r"perception\.object\.weights: .* is a folder, not a file"):
             make_object_segmenter(cfg)
     with pytest.raises(NotAvailableError, match="needs perception.object.weights"):
-        make_object_segmenter(ObjectConfig(type="doh100"))
+        make_object_segmenter(Doh100ObjectConfig())
     # FrankMocap is not offered (no placeholder): the config says which values are.
     with pytest.raises(ValueError, match="mediapipe"):
         HandConfig(type="frankmocap")

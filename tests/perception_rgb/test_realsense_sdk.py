@@ -24,7 +24,7 @@ from perception.cameras.base import EndOfStream
 from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamera
 from perception.cameras.recording import load_recording, make_recording_cameras, record, recording_entry, write_recording_yaml
 from perception.cameras.timebase import PlaybackTimebase
-from perception.config import CameraConfig, CamerasConfig
+from perception.config import CameraConfig, RealSenseCamerasConfig, RealSenseViewConfig, ScriptedCamerasConfig
 from tests.perception_rgb.rs_recordings import (DEPTH_TO_COLOR_T_M, FX, colour_frames, depth_frames,
                                                 write_realsense_recording)
 
@@ -217,8 +217,8 @@ def test_live_pipeline_gives_up_when_the_device_stays_away(live_file: dict, smal
 def test_record_from_the_live_pipeline_writes_aligned_depth(live_file: dict, small_stereo, tmp_path: Path) -> None:
     """``handover record`` with cameras.views[].depth: the folder gets depth PNGs (mm) a dry run reads back."""
     cam = RealSenseCamera(small_stereo[0], "LIVE0001", fps=30.0, depth=True, reconnect_attempts=0)
-    cfg = CamerasConfig(views=[CameraConfig(name="left", width=160, height=120, depth=True)], record_format="png",
-                        frame_timeout_s=0.5)
+    cfg = RealSenseCamerasConfig(views=[RealSenseViewConfig(name="left", serial="LIVE0001", width=160, height=120,
+                                                            depth=True)], record_format="png", frame_timeout_s=0.5)
     summary = record(cfg, tmp_path / "rec", seconds=0.4, cameras=[cam])  # the file holds 0.67 s
     assert summary.frames >= 6 and summary.stopped_by == "duration"
     info = load_recording(tmp_path / "rec")

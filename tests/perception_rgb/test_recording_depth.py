@@ -18,7 +18,7 @@ from handover.types import CameraCalibration, CameraFrame, Observation, StereoFr
 from perception.cameras.base import EndOfStream
 from perception.cameras.factory import make_cameras
 from perception.cameras.recording import RecordingWriter, make_recording_cameras, recording_entry, write_recording_yaml
-from perception.config import CameraConfig, ReconstructionConfig
+from perception.config import CameraConfig, DepthReconstructionConfig, VisualHullConfig
 from perception.reconstruction.factory import make_reconstructor
 from tests.perception_rgb.rs_recordings import FX, FY, colour_frames, depth_frames, write_realsense_recording
 
@@ -125,16 +125,16 @@ def test_depth_baseline_and_carving_on_a_realsense_recording(tmp_path: Path) -> 
     obs = _observation(frame)
     # The depth baseline: the object mask's pixels back-projected at their recorded depth, 0.7 m
     # below the camera at z = 1 m, i.e. at z = 0.3 m in the base frame.
-    depth = make_reconstructor(ReconstructionConfig(type="depth", min_points=4, cube_m=0.8, voxel_m=0.02)).reconstruct(frame, obs)
+    depth = make_reconstructor(DepthReconstructionConfig(min_points=4, cube_m=0.8, voxel_m=0.02)).reconstruct(frame, obs)
     assert depth.reconstruction is not None, depth.reason
     obj_base = depth.reconstruction.object_points_base
     assert len(obj_base) >= 20
     np.testing.assert_allclose(np.median(obj_base[:, 2]), 0.3, atol=0.006)
     # Depth carving: the visual hull with the recorded depth carves the free space in front of the
     # object, so no object point is left nearer the camera than the measured surface.
-    hull = make_reconstructor(ReconstructionConfig(type="visual_hull", min_points=4, cube_m=0.8, voxel_m=0.02)).reconstruct(frame, obs)
+    hull = make_reconstructor(VisualHullConfig(min_points=4, cube_m=0.8, voxel_m=0.02)).reconstruct(frame, obs)
     no_depth = StereoFrame(0, 0.0, tuple(dataclasses.replace(f, depth_m=None) for f in frame.frames), frame.calibrations)
-    plain = make_reconstructor(ReconstructionConfig(type="visual_hull", min_points=4, cube_m=0.8, voxel_m=0.02)).reconstruct(no_depth, obs)
+    plain = make_reconstructor(VisualHullConfig(min_points=4, cube_m=0.8, voxel_m=0.02)).reconstruct(no_depth, obs)
     assert hull.reconstruction is not None and plain.reconstruction is not None
     top_carved = hull.reconstruction.object_points_base[:, 2].max()
     top_plain = plain.reconstruction.object_points_base[:, 2].max()

@@ -11,7 +11,7 @@ from sim.backends import MujocoGripper, MujocoRobotBackend  # noqa: I001
 
 import mujoco
 
-from control.config import GripperConfig
+from control.config import SimGripperConfig
 from control.kinematics import fk
 from handover.assembly import build_cell
 from handover.config import HandoverConfig
@@ -172,7 +172,7 @@ def test_gripper_grasp_release_and_delivery():
     scene = SimScene(w, seed=0, object_name="small_white_cup", filled=False, location=1, style="hold")
     T = grasp_pose(w)
     w.set_arm_joints(ik_home_branch(T))
-    gripper = MujocoGripper(w, GripperConfig())
+    gripper = MujocoGripper(w, SimGripperConfig())
     gripper.activate()  # starts the world thread
     try:
         res = gripper.grasp()
@@ -211,7 +211,7 @@ def test_gripper_grasp_release_and_delivery():
 
 def test_gripper_reports_nothing_when_empty():
     w = make_world()
-    gripper = MujocoGripper(w, GripperConfig())
+    gripper = MujocoGripper(w, SimGripperConfig())
     gripper.activate()
     try:
         res = gripper.grasp()
@@ -278,7 +278,7 @@ def test_a_held_filled_cup_neither_creeps_nor_stays_stuck_in_the_fingers():
     arrive(w)
     T = grasp_pose(w)
     w.set_arm_joints(ik_home_branch(T))
-    gripper = MujocoGripper(w, GripperConfig())
+    gripper = MujocoGripper(w, SimGripperConfig())
     gripper.activate()
 
     def in_tcp() -> np.ndarray:
@@ -310,7 +310,7 @@ def test_the_arm_feels_the_table_under_a_held_cup():
     arrive(w)
     T = grasp_pose(w)
     w.set_arm_joints(ik_home_branch(T))
-    gripper = MujocoGripper(w, GripperConfig())
+    gripper = MujocoGripper(w, SimGripperConfig())
     gripper.activate()
     try:
         assert gripper.grasp().object_detected

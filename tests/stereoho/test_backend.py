@@ -160,27 +160,27 @@ def _ship(tmp_path, tiny_cfg, monkeypatch):
 
 
 def test_no_weights_key_uses_the_shipped_weights_with_their_sizes(tmp_path, tiny_cfg, scene, monkeypatch) -> None:
-    from perception.config import ReconstructionConfig
+    from perception.config import StereoHOReconstructionConfig
 
     w = _ship(tmp_path, tiny_cfg, monkeypatch)
-    rec = make_reconstructor(ReconstructionConfig(type="stereoho"))
+    rec = make_reconstructor(StereoHOReconstructionConfig())
     assert rec.cfg.weights == str(w) and rec.model_cfg == tiny_cfg
     assert rec.cfg.stereoho.query_grid == 24 and rec.cfg.stereoho.surface_m == 0.007
     assert rec.predictor.query_points.shape == (24**3, 3)
     # A key the config sets explicitly wins where it is an inference setting ...
-    rec = make_reconstructor(ReconstructionConfig(type="stereoho", stereoho={"query_grid": 20}))
+    rec = make_reconstructor(StereoHOReconstructionConfig(stereoho={"query_grid": 20}))
     assert rec.predictor.query_points.shape == (20**3, 3)
     # ... and is an error naming it where it contradicts the shipped architecture.
     with pytest.raises(InputError, match=r"grid: 64 \(shipped 32\)"):
-        make_reconstructor(ReconstructionConfig(type="stereoho", stereoho={"grid": 64, "patch": 8}))
+        make_reconstructor(StereoHOReconstructionConfig(stereoho={"grid": 64, "patch": 8}))
 
 
 def test_missing_shipped_weights_name_the_config_key(tmp_path, monkeypatch) -> None:
-    from perception.config import ReconstructionConfig
+    from perception.config import StereoHOReconstructionConfig
 
     monkeypatch.setattr(backend_mod, "SHIPPED_WEIGHTS", tmp_path / "nothing.pt")
     with pytest.raises(InputError, match=r"set perception\.reconstruction\.weights"):
-        make_reconstructor(ReconstructionConfig(type="stereoho"))
+        make_reconstructor(StereoHOReconstructionConfig())
 
 
 def test_the_shipped_weights_load_and_reconstruct_a_cell_scene() -> None:

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 
 from handover.types import Reconstruction
-from perception.config import ReconstructionConfig
+from perception.config import VisualHullConfig
 from perception.reconstruction import make_reconstructor
 from perception.reconstruction.base import ReconstructionResult, Reconstructor
 from sim.objects import get_object
@@ -46,7 +46,7 @@ def test_scorer_measures_the_reconstruction_against_the_frame_truth() -> None:
     shifted = ReconstructionScorer(_Fixed(true_w + [0.02, 0.0, 0.0]), get_object("bottle"))
     shifted.reconstruct(frame, obs)
     assert shifted.take_p50() > 1.0  # 2 cm off sideways
-    hull = ReconstructionScorer(make_reconstructor(ReconstructionConfig(type="visual_hull")), get_object("bottle"))
+    hull = ReconstructionScorer(make_reconstructor(VisualHullConfig()), get_object("bottle"))
     assert hull.reconstruct(frame, obs).ok
     cd = hull.take_p50()
     assert cd is not None and 0.05 < cd < 20.0
