@@ -292,7 +292,8 @@ def _drop_other_backends(data: dict[str, Any], override_paths: list[list[str]]) 
         if not isinstance(section, dict) or classes is None or section.get("type") not in classes:
             continue
         cls = classes[section["type"]]
-        own = frozenset(p[len(path) - 1] for p in override_paths if p[:len(path) - 1] == path[:-1] and len(p) >= len(path))
+        n = len(path) - 1  # the keys the command line sets in this section stay
+        own = frozenset(p[n] for p in override_paths if p[:n] == path[:-1] and len(p) > n)
         dropped = prune(section, cls, keep=own)
         if dropped:
             log.info("--set %s=%s: %s's keys of another backend are left out: %s", ".".join(path), section["type"],

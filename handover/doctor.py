@@ -111,7 +111,8 @@ def _world_check(cfg: HandoverConfig, stats: dict[str, object]) -> Check:
     render = ", ".join(f"{k} {v:.0f} ms" for k, v in renders.items()) if isinstance(renders, dict) else ""
     detail = f"MuJoCo cell with {cfg.sim.object}: physics at {rtf:.2f} of real time, render {render}"
     slow = isinstance(rtf, float) and rtf < 0.9
-    return Check("sim world", True, detail + ("; the machine is busy: a run may fall behind" if slow else ""), warn=slow)
+    busy = "; the machine is busy: a run may fall behind" if slow else ""
+    return Check("sim world", True, detail + busy, warn=slow)
 
 
 def _perception_checks(cfg: HandoverConfig) -> list[Check]:
