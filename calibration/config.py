@@ -10,29 +10,42 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
-from handover.configbase import Section
+from handover.configbase import Section, backends
 
 
-class BoardConfig(Section):
+class _Board(Section):
     """The printed board that capture writes into board.yaml. Measure the printed squares with a
-    calliper and enter what you measure: a scale error of the print is a depth error of every PnP.
+    calliper and enter what you measure: a scale error of the print is a depth error of every PnP."""
 
-    The default fits A4; 4x4 markers have the largest cells, for tripod cameras about a metre
-    from the gripper."""
-
-    type: Literal["charuco", "chessboard"] = "charuco"
     squares_x: int = Field(default=5, ge=3, le=100)
     squares_y: int = Field(default=7, ge=3, le=100)
     square_m: float = Field(default=0.04, ge=0.001, le=1.0)
+
+
+class CharucoBoardConfig(_Board):
+    """``board.type: charuco`` (the default fits A4; 4x4 markers have the largest cells, for tripod
+    cameras about a metre from the gripper)."""
+
+    type: Literal["charuco"] = "charuco"
     marker_m: float = Field(default=0.03, ge=0.0, le=1.0)
     dictionary: str = "DICT_4X4_50"
     legacy_pattern: bool = False
 
 
+class ChessboardConfig(_Board):
+    """``board.type: chessboard``: plain squares, no markers."""
+
+    type: Literal["chessboard"] = "chessboard"
+
+
+# The ``calibration.board`` section: one class per board type, chosen by ``type``.
+BoardConfig = backends(CharucoBoardConfig, ChessboardConfig)
+
+
 class CalibrationConfig(Section):
     """Hand-eye calibration (``calibrate-handeye``)."""
 
-    board: BoardConfig = BoardConfig()
+    board: BoardConfig = CharucoBoardConfig()
 
     # --auto: moveL tool speed and acceleration. Slow: the arm moves on its own near a person
     # holding a pendant, and a board on the gripper swings when the arm stops hard.

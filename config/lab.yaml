@@ -265,7 +265,7 @@ safety:
 
 calibration:                     # calibrate-handeye
   board:
-    type: charuco                # charuco | chessboard
+    type: charuco                # charuco | chessboard (a chessboard has squares_x, squares_y and square_m only)
     squares_x: 5                 # squares across (count)
     squares_y: 7                 # squares down (count)
     square_m: 0.04               # square side as printed (m; measure it)
