@@ -29,7 +29,7 @@ def _default_locations() -> list[Vec3]:
 
 
 class SimConfig(Section):
-    # -- the trial (build_sim_cell's keyword arguments override these) ---------------------------
+    # -- the trial (handover sim and bench set these per configuration: handover.simrun.trial_config) -
     object: ObjectName = "small_white_cup"
     filled: bool = False  # containers only: 90 % full of rice
     location: int | None = Field(default=None, ge=0, le=7)  # index into locations_m; None: from the seed
