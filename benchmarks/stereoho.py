@@ -49,7 +49,7 @@ def bench(device: str, section: StereoHOConfig, cube_m: float, repeats: int, war
         path = save_checkpoint(Path(tmp) / "bench.pt", kind="model", model_config=cfg, state_dict=model.state_dict())
         del model
         rec_cfg = StereoHOReconstructionConfig(weights=str(path), device=device, cube_m=cube_m, stereoho=section,
-                                       min_points=4)
+                                               min_points=4)
         rec = make_reconstructor(rec_cfg)
     scene = make_scene(np.random.default_rng(0), views=2, width=640, height=480)
     frame, obs = scene.frame(), scene.observation()
