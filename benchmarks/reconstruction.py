@@ -27,6 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sim.training_scenes import CellRenderer  # noqa: E402,I001  (sets MUJOCO_GL before mujoco is imported)
 
 from handover.config import load_config  # noqa: E402
+from handover.configbase import retype  # noqa: E402
+from perception.config import StereoHOReconstructionConfig  # noqa: E402
 from perception.stereoho.evaluation import bench_scenes, make_backends, run_benchmark, summarise  # noqa: E402
 
 COLUMNS = [("views", "views", "{}"), ("backend", "backend", "{}"), ("object_cd_sum_cm2_p50", "obj CD sum", "{:.1f}"),
@@ -119,8 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     cfg = load_config(args.config, args.overrides)
     rec = cfg.perception.reconstruction
-    if args.weights:
-        rec = rec.model_copy(update={"weights": args.weights})
+    if args.weights:  # the stereoho backend's checkpoint, whichever backend the config runs
+        rec = retype(rec, StereoHOReconstructionConfig, weights=args.weights)
     t0 = time.monotonic()
     renderer = CellRenderer(cfg.cameras.views[0].width, cfg.cameras.views[0].height)
     scenes = bench_scenes(renderer, per_object=args.per_object, empty=args.empty)

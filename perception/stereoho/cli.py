@@ -83,8 +83,12 @@ def _model_config(args: argparse.Namespace):
     from handover.config import load_config
     from perception.stereoho.model import ModelConfig
 
+    from handover.configbase import retype
+    from perception.config import StereoHOReconstructionConfig
+
     cfg = load_config(args.config, args.overrides)
-    rec = cfg.perception.reconstruction
+    # The stereoho backend's sizes, whichever backend the config runs (its shared keys, cube_m, kept).
+    rec = retype(cfg.perception.reconstruction, StereoHOReconstructionConfig)
     return ModelConfig.from_section(rec.stereoho, rec.cube_m), rec.stereoho
 
 
