@@ -24,7 +24,7 @@ from perception.cameras.base import EndOfStream
 from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamera
 from perception.cameras.recording import load_recording, make_recording_cameras, record, recording_entry, write_recording_yaml
 from perception.cameras.timebase import PlaybackTimebase
-from perception.config import CameraConfig, RealSenseCamerasConfig, RealSenseViewConfig, ScriptedCamerasConfig
+from perception.config import RealSenseCamerasConfig, RealSenseViewConfig
 from tests.perception_rgb.rs_recordings import (DEPTH_TO_COLOR_T_M, FX, colour_frames, depth_frames,
                                                 write_realsense_recording)
 
