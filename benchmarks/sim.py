@@ -22,7 +22,7 @@ from sim.world import World  # noqa: E402,F401  (first: sets MUJOCO_GL)
 
 import numpy as np  # noqa: E402
 
-from handover.assembly import build_cell  # noqa: E402
+from handover.cell import build_cell  # noqa: E402
 from handover.config import load_config  # noqa: E402
 
 

@@ -3,7 +3,7 @@
 Concurrency (the design's picture): a thread per camera -> the stereo sync thread (both in
 ``perception.cameras.stream.CameraStream``) -> one perception worker thread -> the state machine
 on the event loop -> the control thread. Hand-offs are ``Latest`` slots carrying capture
-timestamps; consumers drop what is stale. The cell itself is built in ``handover.assembly``.
+timestamps; consumers drop what is stale. The cell itself is built in ``handover.cell``.
 
 Every exit path - success, a failed trial, Ctrl-C, SIGTERM, a device fault, a bug - stops the arm
 first (``Arm.close``), then closes the other devices and flushes the run records.
@@ -20,16 +20,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from control.errors import HardwareError
-from handover.assembly import Cell, build_cell
+from core.errors import exit_code_for, ExitCode, HardwareError, InputError
+from handover.cell import Cell, build_cell
 from handover.config import HandoverConfig
-from handover.errors import ExitCode, InputError, exit_code_for
 from handover.fsm import HandoverTask, TrialOutcome
-from handover.latest import Latest
+from core.latest import Latest
 from handover.records import RunRecords, TrialRecord
-from handover.scene import TrialMetrics, TrialSetup
+from core.scene import TrialMetrics, TrialSetup
 from handover.scores import score_trial
-from handover.types import HandoverTarget, StereoFrame
+from core.types import HandoverTarget, StereoFrame
 from perception.cameras.stream import Backpressure, CameraStream
 from perception.pipeline import PerceptionWorker
 

@@ -15,8 +15,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from handover import interrupts
-from handover.config import ConfigError, HandoverConfig, default_config_path, load_config
-from handover.errors import ExitCode, InputError, exit_code_for
+from core.errors import ConfigError, exit_code_for, ExitCode, InputError
+from handover.config import HandoverConfig, default_config_path, load_config
 from handover.logs import add_file_log, setup_logging
 from handover.records import RunRecords
 
@@ -178,7 +178,8 @@ def _run_folder(args: argparse.Namespace, cfg: HandoverConfig) -> Path:
 
 
 def cmd_sim(args: argparse.Namespace) -> ExitCode:
-    from handover.simrun import TrialSpec, run_trials, validate_object
+    from handover.cell import TrialSpec
+    from handover.simrun import run_trials, validate_object
 
     cfg = _load(args)
     validate_object(args.object)
@@ -277,7 +278,7 @@ def _print_summary(out_dir: Path) -> None:
 def cmd_record(args: argparse.Namespace) -> ExitCode:
     """Record the configured cameras - a real cell's or a simulated one's, built by the same
     factories as for a run. In a simulated cell the person of trial 0 brings the object."""
-    from handover.assembly import opened_world
+    from handover.cell import opened_world
     from perception.cameras.background import record_background
     from perception.cameras.factory import make_cameras
     from perception.cameras.recorder import record

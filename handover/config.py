@@ -20,19 +20,16 @@ from pydantic import Field, ValidationError, model_validator
 from calibration.config import CalibrationConfig
 from control.config import (ControlConfig, GripperConfig, RobotConfig, SafetyConfig, SimGripperConfig,
                             SimRobotConfig)
-from handover.configbase import Section, backend_classes, prune
+from core.configbase import Section, backend_classes, prune
+from core.errors import ConfigError
 from perception.config import CamerasConfig, PerceptionConfig, ScriptedCamerasConfig
-from sim.config import SimConfig
+from sim.config import ScriptedConfig, SimConfig
 
 log = logging.getLogger(__name__)
 
 PoseVec = list[float]
 
 DEFAULT_CONFIG_NAME = "default.yaml"
-
-
-class ConfigError(ValueError):
-    """A config file or override is unusable. The message is one sentence for the operator."""
 
 
 class TaskConfig(Section):
@@ -98,27 +95,12 @@ class TaskConfig(Section):
     home_pose: PoseVec = Field(default=[0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092], min_length=6, max_length=6)
     # After grasping, the retract goes back to the standoff distance (the paper) and up by this.
     retract_lift_m: float = Field(default=0.05, ge=0, le=0.5)
+    # The carry starts once the retract is this close to its end (m): the arm blends into the
+    # carry instead of braking to the standoff first. The object has then backed out of the hand
+    # by the standoff distance less this (10 cm with the defaults).
+    retract_blend_m: float = Field(default=0.05, ge=0, le=0.3)
     # The state machine's decision rate.
     tick_hz: float = Field(default=50.0, gt=1, le=500)
-
-
-class ScriptedConfig(Section):
-    """A scripted person for the dry run without a simulator (cameras.type: scripted).
-
-    The person brings the object from ``start_m`` to ``handover_m`` at ``speed_mps``, holds it (or
-    sways by ``sway_m``) and lets go once the gripper holds it. ``behaviour`` picks a script.
-    """
-
-    behaviour: Literal["hold", "sway", "never", "withdraw"] = "hold"
-    start_m: list[float] = Field(default=[1.00, 0.0, 0.35], min_length=3, max_length=3)
-    handover_m: list[float] = Field(default=[0.62, 0.0, 0.35], min_length=3, max_length=3)
-    speed_mps: float = Field(default=0.5, gt=0, le=3)
-    delay_s: float = Field(default=0.5, ge=0, le=60)
-    sway_m: float = Field(default=0.03, ge=0, le=0.3)
-    sway_hz: float = Field(default=0.5, gt=0, le=5)
-    object_width_m: float = Field(default=0.07, gt=0, le=0.3)
-    # withdraw: the person pulls the object back this long after the arm starts to approach.
-    withdraw_after_s: float = Field(default=1.0, ge=0, le=60)
 
 
 class RunConfig(Section):

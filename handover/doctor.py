@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from handover.config import HandoverConfig
-from handover.errors import InputError
+from core.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -66,9 +66,9 @@ def _camera_checks(cfg: HandoverConfig) -> list[Check]:
 def _camera_read_checks(cfg: HandoverConfig) -> list[Check]:
     """A simulated or recorded cell's cameras, built by the factories a run uses (with the
     simulated world, for cameras.type sim or scripted): every view opens and delivers a frame."""
-    from control.errors import HardwareError
-    from handover.assembly import opened_world
-    from handover.errors import NotAvailableError
+    from core.errors import HardwareError
+    from handover.cell import opened_world
+    from core.errors import NotAvailableError
     from perception.cameras.factory import make_cameras
 
     rows: list[Check] = []
@@ -126,8 +126,8 @@ def run_doctor(cfg: HandoverConfig) -> list[Check]:
     """All checks, each a row. Network checks are bounded (5 s each); never raises for a device."""
     from control.doctor import check_devices
 
-    from handover.assembly import check_backends
-    from handover.errors import NotAvailableError
+    from handover.cell import check_backends
+    from core.errors import NotAvailableError
 
     rows = [Check(r.name, r.ok, r.detail) for r in check_devices(cfg.robot, cfg.gripper, timeout_s=5.0)]
     try:

@@ -16,17 +16,15 @@ import os
 import statistics
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from handover.app import Runtime
-from handover.assembly import build_cell
+from handover.cell import TrialSpec, build_cell
 from control.config import SimGripperConfig, SimRobotConfig
 from handover.config import HandoverConfig
-from handover.configbase import retype
-from control.errors import HardwareError
-from handover.errors import ExitCode, InputError
+from core.configbase import retype
+from core.errors import ExitCode, HardwareError, InputError
 from handover.records import RunRecords
 from perception.config import SimCamerasConfig
 
@@ -35,17 +33,6 @@ log = logging.getLogger(__name__)
 CONTAINERS = ("small_white_cup", "red_cup", "beer_cup", "wine_glass")
 HOUSEHOLD = ("tea_box", "cracker_box", "screwdriver", "bottle")
 BENCH_STYLES = ("hold", "sway")
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    """One configuration of the protocol. ``location`` is 1-based as on the command line; None
-    lets the seed choose."""
-
-    object: str
-    filled: bool
-    location: int | None
-    style: str
 
 
 def protocol(objects: tuple[str, ...] = CONTAINERS + HOUSEHOLD, styles: tuple[str, ...] = BENCH_STYLES,

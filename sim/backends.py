@@ -26,9 +26,9 @@ import mujoco  # noqa: E402
 from control.backends.sim import SimRobotBackend  # noqa: E402
 
 from control.config import SimGripperConfig  # noqa: E402
-from control.errors import HardwareError  # noqa: E402
+from core.errors import HardwareError  # noqa: E402
 from control.interface import MIN_HELD_WIDTH_M, Gripper, GripResult, SafetyStatus  # noqa: E402
-from handover.types import CameraCalibration, CameraFrame  # noqa: E402
+from core.types import CameraCalibration, CameraFrame  # noqa: E402
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """The MuJoCo cell's world as one resource: ``SimWorld``, built once per cell from the config.
 
 The devices of the cell come from the same factories as a real cell's, by the same ``type:`` keys
-(``cameras.type: sim``, ``robot.type: sim``, ``gripper.type: sim``): ``handover.assembly`` builds
+(``cameras.type: sim``, ``robot.type: sim``, ``gripper.type: sim``): ``handover.cell`` builds
 the ``SimWorld`` and hands it to ``perception.cameras.factory.make_cameras`` and
 ``control.factory.make_arm`` / ``make_gripper``, whose sim backends it provides (the camera rig,
 the MuJoCo arm, the force-limited gripper). The world also holds the scene (trial set-up and
@@ -19,7 +19,7 @@ from sim.world import World  # noqa: I001  (first: sets MUJOCO_GL before mujoco 
 
 from control.config import ControlConfig, SimGripperConfig, SimRobotConfig
 from control.factory import sim_rate_hz
-from handover.errors import InputError
+from core.errors import InputError
 from perception.config import CamerasConfig
 from sim.backends import MujocoGripper, MujocoRobotBackend
 from sim.cell import default_calibration

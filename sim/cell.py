@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from handover.types import CameraCalibration, Mat4
+from core.types import CameraCalibration, Mat4
 from perception.cameras.calibration_file import load_calibration
 from perception.config import CameraConfig
 

@@ -14,19 +14,20 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
 from control.backends.base import RobotBackend
 from control.config import ControlConfig, SimGripperConfig, SimRobotConfig
 from control.interface import Gripper
-from handover.config import HandoverConfig, ScriptedConfig, TaskConfig
-from handover.geometry import translate_along_z
-from handover.scene import TrialMetrics, TrialSetup
-from handover.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
+from core.geometry import translate_along_z
+from core.scene import TrialMetrics, TrialSetup
+from core.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
 from perception.cameras.base import Camera
 from perception.config import CamerasConfig
 from perception.pipeline import Perceiver
+from sim.config import ScriptedConfig
 
 log = logging.getLogger(__name__)
 
@@ -186,9 +187,10 @@ class ScriptedCamera(Camera):
 class ScriptedWorld:
     """The scripted cell (``cameras.type: scripted``): the person is the scene, the cameras draw
     blank frames, the ``type: sim`` gripper feels the object the person holds and the arm is the
-    kinematic simulator. Nothing here runs a thread of its own; ``close()`` has nothing to stop."""
+    kinematic simulator. Nothing here runs a thread of its own; ``close()`` has nothing to stop.
+    ``cfg``: the ``handover.config.HandoverConfig`` (its scripted, run and task sections)."""
 
-    def __init__(self, cfg: HandoverConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, cfg: Any, *, clock: Callable[[], float] = time.monotonic) -> None:
         self.person = ScriptedPerson(cfg.scripted, seed=cfg.run.seed,
                                      delivery_xy_m=(cfg.task.delivery_pose[0], cfg.task.delivery_pose[1]), clock=clock)
         self.scene = self.person
@@ -230,10 +232,16 @@ def side_grasp(p_obj: np.ndarray) -> Mat4:
     return T
 
 
+class _Task(Protocol):
+    """What the scripted perceiver reads of the task section (``handover.config.TaskConfig``)."""
+
+    standoff_m: float
+
+
 class ScriptedPerceiver(Perceiver):
     """Reports the scripted person's object and hand at each frame's capture time."""
 
-    def __init__(self, person: ScriptedPerson, task: TaskConfig, gripper: Gripper) -> None:
+    def __init__(self, person: ScriptedPerson, task: _Task, gripper: Gripper) -> None:
         self.person = person
         self.task = task
         self.gripper = gripper

@@ -12,8 +12,8 @@ from collections.abc import Callable
 import numpy as np
 
 from control.interface import Arm, ArmState, GripResult, Gripper, SafetyEvent, SafetyStatus
-from handover.geometry import rotation_error
-from handover.types import HandoverTarget, Mat4
+from core.geometry import rotation_error
+from core.types import HandoverTarget, Mat4
 from scipy.spatial.transform import Rotation
 
 
@@ -44,7 +44,7 @@ class FakeArm(Arm):
     def start(self) -> None:
         self.started = True
 
-    def set_target(self, T_base_tcp, *, stamp_s, v_base_mps=None, tracking=False, near_hand_ok=False):
+    def set_target(self, T_base_tcp, *, stamp_s, v_base_mps=None, tracking=False, near_hand_ok=False, free_space=False):
         if not np.all(np.isfinite(T_base_tcp)):
             raise ValueError("non-finite pose")
         with self._lock:
@@ -128,7 +128,7 @@ class FakeGripper(Gripper):
         self.commands.append("grasp")
         time.sleep(self.stroke_s)
         if self.fault_on_grasp:
-            from control.errors import HardwareError
+            from core.errors import HardwareError
             raise HardwareError("gripper fault 0x0A: check the gripper cable")
         held = self.holds()
         self._width = self.object_width_m if held else 0.0

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from handover.config import ConfigError, HandoverConfig, load_config
-from handover.configbase import Section, backend_classes
+from core.errors import ConfigError
+from handover.config import HandoverConfig, load_config
+from core.configbase import Section, backend_classes
 
 ROOT = Path(__file__).resolve().parent.parent
 

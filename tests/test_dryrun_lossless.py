@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from handover.app import Runtime
-from handover.assembly import Cell
+from handover.cell import Cell
 from handover.config import load_config
-from handover.errors import ExitCode, InputError
-from handover.geometry import pose_from_vector
+from core.errors import ExitCode, InputError
+from core.geometry import pose_from_vector
 from handover.records import RunRecords
-from handover.types import HandoverTarget, Mat4, StereoFrame
+from core.types import HandoverTarget, Mat4, StereoFrame
 from perception.cameras.factory import make_cameras
 from perception.cameras.recording import recording_entry, write_recording_yaml
 from perception.pipeline import Perceiver

@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from handover.app import Runtime
-from handover.assembly import Cell
-from handover.config import HandoverConfig, ScriptedConfig, TaskConfig, load_config
-from handover.errors import ExitCode
-from handover.geometry import pose_from_vector
+from handover.cell import Cell
+from sim.config import ScriptedConfig
+from handover.config import HandoverConfig, TaskConfig, load_config
+from core.errors import ExitCode
+from core.geometry import pose_from_vector
 from handover.records import RunRecords
 from perception.cameras.factory import make_cameras
 from sim.scripted import ScriptedPerceiver, ScriptedPerson, ScriptedWorld

@@ -8,9 +8,10 @@ from pathlib import Path
 import pytest
 
 from handover.config import load_config
-from handover.errors import ExitCode
+from core.errors import ExitCode
 from handover.records import RunRecords
-from handover.simrun import TrialSpec, run_trials
+from handover.cell import TrialSpec
+from handover.simrun import run_trials
 
 pytestmark = pytest.mark.slow
 

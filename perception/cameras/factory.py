@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from typing import Protocol
 
-from handover.errors import InputError, NotAvailableError
+from core.errors import InputError, NotAvailableError
 from perception.cameras.base import Camera
 from perception.cameras.calibration_file import load_calibration
 from perception.cameras.recording import make_recording_cameras
@@ -39,7 +39,7 @@ def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monoto
     if cfg.type in WORLD_CAMERA_TYPES:
         if world is None:
             raise NotAvailableError(f"cameras.type {cfg.type} renders a simulated world, and none was built: run it "
-                                    f"through handover run, sim, record or doctor (handover.assembly builds it)")
+                                    f"through handover run, sim, record or doctor (handover.cell builds it)")
         return world.cameras(cfg, clock=clock)
     if cfg.type == "realsense":
         return [make_realsense_camera(v, cfg, clock=clock) for v in cfg.views]

@@ -22,9 +22,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from control.errors import HardwareError
-from handover.errors import InputError, NotAvailableError
-from handover.types import CameraCalibration, CameraFrame
+from core.errors import HardwareError, InputError, NotAvailableError
+from core.types import CameraCalibration, CameraFrame
 from perception.cameras.base import Camera
 from perception.cameras.timebase import TimestampMapper
 
@@ -293,6 +292,3 @@ def _safe_serials() -> list[str]:
     except Exception:
         return []
 
-
-# The recordings' camera lives beside this one (kept importable from here).
-from perception.cameras.realsense_playback import RealSensePlaybackCamera  # noqa: E402,F401

@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from handover.types import CameraFrame, StereoFrame
+from core.types import CameraFrame, StereoFrame
 from perception.cameras.base import Camera
 from perception.cameras.sync import StereoSync
 from perception.cameras.sync_health import SyncMonitor

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibration.cli import main
-from handover.geometry import rotation_angle
+from handover.calibrate import main
+from core.geometry import rotation_angle
 
 
 def solve(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:

@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from handover.configbase import backend_config
+from core.configbase import backend_config
 from control.config import ControlConfig, RobotConfig, SafetyConfig, WorkspaceBox
 from control.factory import make_arm
 from control.servo import ServoArm

@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from handover.configbase import backend_config
+from core.configbase import backend_config
 from control.config import GripperConfig, RobotiqURCapConfig, SimGripperConfig
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.factory import make_gripper
 from control.gripper.sim import SimGripper
 from control.gripper.stroke import pos_from_width, width_from_pos

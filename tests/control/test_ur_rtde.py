@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from handover.configbase import backend_config
+from core.configbase import backend_config
 from control.config import ControlConfig, RobotConfig, SafetyConfig, URRtdeConfig
 from control.backends.ur_rtde import URRtdeBackend
-from control.errors import HardwareError
+from core.errors import HardwareError
 from control.factory import make_arm
 from control.interface import SafetyStatus
 from control.servo import ServoArm

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from handover.configbase import backend_config
+from core.configbase import backend_config
 from perception.config import (DepthReconstructionConfig, GraspConfig, ReconstructionConfig, StereoHOReconstructionConfig,
                                VisualHullConfig)
 from perception.grasps import AntipodalPlanner

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation
 
-from handover.configbase import backend_config
+from core.configbase import backend_config
 from perception.config import ReconstructionConfig, VisualHullConfig
 from perception.reconstruction import gather_views
 from perception.reconstruction.visual_hull import DepthCarving, HullOccupancy, VisualHullReconstructor, carve

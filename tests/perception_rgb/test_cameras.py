@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 import yaml
 
-from control.errors import HardwareError
-from handover.errors import InputError
+from core.errors import HardwareError, InputError
 from perception.cameras.base import EndOfStream
 from perception.cameras.factory import make_cameras
-from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamera
+from perception.cameras.realsense import RealSenseCamera
+from perception.cameras.realsense_playback import RealSensePlaybackCamera
 from perception.cameras.recording import (RecordingWriter, load_recording, make_recording_cameras, record,
                                           recording_entry, write_recording_yaml)
 from perception.cameras.timebase import PlaybackTimebase
-from handover.configbase import retype
+from core.configbase import retype
 from perception.config import (CameraConfig, RealSenseCamerasConfig, RealSenseViewConfig, RecordingCamerasConfig,
                                ScriptedCamerasConfig)
 from tests.perception_rgb.fakes import ArrayCamera, FakeLiveDevice
@@ -148,7 +148,7 @@ def test_folder_recording_roundtrip(tmp_path, small_stereo, fmt):
 
 def test_paced_playback_follows_the_recorded_rate(tmp_path, small_stereo):
     w = RecordingWriter(tmp_path, small_stereo[:1], 50.0, fmt="png")
-    from handover.types import StereoFrame
+    from core.types import StereoFrame
 
     for i, img in enumerate(images(5, 160, 120)):
         f = ArrayCamera(small_stereo[0], [img], fps=50.0).read(1.0)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handover.errors import InputError, NotAvailableError
-from handover.types import CameraFrame, StereoFrame
+from core.errors import InputError, NotAvailableError
+from core.types import CameraFrame, StereoFrame
 from perception.config import Doh100ObjectConfig, FastSAMObjectConfig, HandConfig, PerceptionConfig
 from perception.hands.base import box_from_landmarks
 from perception.hands.mask import hand_silhouette
@@ -14,7 +14,7 @@ from perception.hands.pose import refine_wrist_by_triangulation, wrist_frame_fro
 from perception.rgb import RGBObserver
 from perception.triangulation import project_base_points
 from tests.perception_rgb.fakes import TruthHands
-from tests.perception_rgb.synthetic_hand import CANONICAL, draw_hand
+from benchmarks.synthetic_hand import CANONICAL, draw_hand
 
 # A metric hand model (m) in its own frame: the canonical landmarks with some depth.
 PALM_M = 0.09

@@ -21,7 +21,8 @@ import pytest
 
 from perception.cameras import realsense
 from perception.cameras.base import EndOfStream
-from perception.cameras.realsense import RealSenseCamera, RealSensePlaybackCamera
+from perception.cameras.realsense import RealSenseCamera
+from perception.cameras.realsense_playback import RealSensePlaybackCamera
 from perception.cameras.recording import load_recording, make_recording_cameras, record, recording_entry, write_recording_yaml
 from perception.cameras.timebase import PlaybackTimebase
 from perception.config import RealSenseCamerasConfig, RealSenseViewConfig
@@ -200,7 +201,7 @@ def test_live_pipeline_reconnects_after_the_stream_drops(live_file: dict, small_
 
 
 def test_live_pipeline_gives_up_when_the_device_stays_away(live_file: dict, small_stereo) -> None:
-    from control.errors import HardwareError
+    from core.errors import HardwareError
 
     live_file["back_after"] = 10**6
     cam = RealSenseCamera(small_stereo[0], "LIVE0001", fps=30.0, reconnect_attempts=2, reconnect_wait_s=0.02)

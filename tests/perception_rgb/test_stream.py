@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from handover.types import CameraFrame, StereoFrame
+from core.types import CameraFrame, StereoFrame
 from perception.cameras.base import Camera
 from perception.cameras.stream import Backpressure, CameraStream
 from tests.perception_rgb.fakes import ArrayCamera

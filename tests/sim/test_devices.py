@@ -13,10 +13,10 @@ import mujoco
 
 from control.config import SimGripperConfig
 from control.kinematics import fk
-from handover.assembly import build_cell
+from handover.cell import build_cell
 from handover.config import HandoverConfig
-from handover.geometry import translate_along_z
-from handover.types import CameraFrame, StereoFrame
+from core.geometry import translate_along_z
+from core.types import CameraFrame, StereoFrame
 from sim.build import SimWorld
 from sim.observer import GroundTruthObserver
 from sim.rig import MujocoRig, RigCamera

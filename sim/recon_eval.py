@@ -24,8 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from handover.configbase import retype
-from handover.types import Observation, StereoFrame
+from core.configbase import retype
+from core.types import Observation, StereoFrame
 from perception.config import (DepthReconstructionConfig, GraspConfig, ReconstructionConfig, StereoHOReconstructionConfig,
                                VisualHullConfig)
 from perception.grasps.antipodal import AntipodalPlanner

@@ -1,5 +1,8 @@
 """``calibrate-handeye``: hand-eye calibration of the cameras (capture, solve, check, crosscheck, board).
 
+A front end on the application floor (it reads the whole config, ``handover.config``); the
+calibration itself is the ``calibration`` package.
+
 Exit codes: 0 done (check: within the limits), 1 check or crosscheck over its limits or interrupted,
 2 bad input (arguments, config, sample folder, calibration file), 3 hardware (robot, camera).
 """
@@ -18,9 +21,8 @@ from calibration.camera import ColourCamera, RealSenseColourCamera
 from calibration.config import CalibrationConfig, calibration_section
 from calibration.robot import CaptureRobot, RtdeRobot
 from calibration.solver import METHODS
-from control.errors import HardwareError
-from handover.config import ConfigError, HandoverConfig, load_config
-from handover.errors import ExitCode, InputError
+from core.errors import ConfigError, ExitCode, HardwareError, InputError
+from handover.config import HandoverConfig, load_config
 from control.config import URRtdeConfig
 from perception.config import CameraConfig, RealSenseViewConfig
 

@@ -1,4 +1,5 @@
-"""Assembling a cell from config: its world (simulated, or none for a real cell), devices, perceiver.
+"""The cell of a run (``Cell``) assembled from config: its world (simulated, or none for a real cell),
+devices and perceiver; and the benchmark's ``TrialSpec``.
 
 One path for every cell. The devices come from the library factories by their sections' ``type:``
 keys - ``perception.cameras.factory.make_cameras``, ``control.factory.make_arm`` and
@@ -30,14 +31,25 @@ from typing import Any, Iterator, Protocol
 from control.factory import SimulatedArmWorld
 from control.interface import Arm, Gripper
 from handover.config import HandoverConfig
-from handover.errors import NotAvailableError
-from handover.scene import Scene
-from handover.types import Mat4
+from core.errors import NotAvailableError
+from core.scene import Scene
+from core.types import Mat4
 from perception.cameras.base import Camera
 from perception.cameras.factory import SimulatedCameraWorld
 from perception.pipeline import Perceiver
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One configuration of the protocol. ``location`` is 1-based as on the command line; None
+    lets the seed choose."""
+
+    object: str
+    filled: bool
+    location: int | None
+    style: str
 
 
 class World(SimulatedArmWorld, SimulatedCameraWorld, Protocol):
