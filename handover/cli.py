@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from handover import interrupts
-from core.errors import ConfigError, ExitCode, InputError, exit_code_for
+from core.errors import ConfigError, exit_code_for, ExitCode, InputError
 from handover.config import HandoverConfig, default_config_path, load_config
 from handover.logs import add_file_log, setup_logging
 from handover.records import RunRecords
@@ -276,23 +276,28 @@ def _print_summary(out_dir: Path) -> None:
 
 
 def cmd_record(args: argparse.Namespace) -> ExitCode:
-    import sim.cameras  # noqa: F401  (registers the simulator's camera types)
+    """Record the configured cameras - a real cell's or a simulated one's, built by the same
+    factories as for a run. In a simulated cell the person of trial 0 brings the object."""
+    from handover.cell import opened_world
+    from perception.cameras.background import record_background
     from perception.cameras.factory import make_cameras
     from perception.cameras.recorder import record
 
     cfg = _load(args)
-    if args.background:
-        from perception.cameras.background import record_background
-
-        plates = record_background(cfg, Path(args.out), frames=args.frames)
-        names = [v.name for v in cfg.cameras.views]
-        for name, path in plates.items():
-            key = f"cameras.views[{names.index(name)}].background" if name in names else "cameras.views[].background"
-            print(f"background plate of {name}: {path} (set {key}: {path})")
-        return ExitCode.OK
     if args.seconds is not None and args.seconds <= 0:
         raise InputError(f"--seconds {args.seconds}: must be positive")
-    summary = record(cfg, Path(args.out), seconds=args.seconds, cameras=make_cameras(cfg.cameras))
+    with opened_world(cfg) as world:
+        cameras = make_cameras(cfg.cameras, world=world)
+        if args.background:  # the empty cell: no trial, nobody walks in
+            plates = record_background(cfg, Path(args.out), frames=args.frames, cameras=cameras)
+            names = [v.name for v in cfg.cameras.views]
+            for name, path in plates.items():
+                key = f"cameras.views[{names.index(name)}].background" if name in names else "cameras.views[].background"
+                print(f"background plate of {name}: {path} (set {key}: {path})")
+            return ExitCode.OK
+        if world is not None:
+            world.scene.begin_trial(0)
+        summary = record(cfg, Path(args.out), seconds=args.seconds, cameras=cameras)
     print(f"recorded {summary.frames} stereo frames in {summary.seconds:.1f} s to {summary.out_dir} "
           f"({summary.unmatched} unmatched frames; stopped by {summary.stopped_by})")
     return ExitCode.OK

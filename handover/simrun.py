@@ -14,15 +14,19 @@ import logging
 import math
 import os
 import statistics
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from handover.app import Runtime
-from handover.cell import TrialSpec, build_mujoco_cell
+from handover.cell import TrialSpec, build_cell
+from control.config import SimGripperConfig, SimRobotConfig
 from handover.config import HandoverConfig
+from core.configbase import retype
 from core.errors import ExitCode, HardwareError, InputError
 from handover.records import RunRecords
+from perception.config import SimCamerasConfig
 
 log = logging.getLogger(__name__)
 
@@ -42,13 +46,25 @@ def protocol(objects: tuple[str, ...] = CONTAINERS + HOUSEHOLD, styles: tuple[st
     return specs
 
 
+def trial_config(cfg: HandoverConfig, spec: TrialSpec | None, seed: int) -> HandoverConfig:
+    """``cfg`` with the MuJoCo world set up for ``spec`` (its object, filling, 1-based location and
+    style go into ``sim``; a spec's None location keeps ``sim.location``) and ``seed``."""
+    update: dict[str, Any] = {}
+    if spec is not None:
+        update = {"object": spec.object, "filled": spec.filled, "style": spec.style}
+        if spec.location is not None:
+            update["location"] = spec.location - 1
+    return cfg.model_copy(update={"sim": cfg.sim.model_copy(update=update),
+                                  "run": cfg.run.model_copy(update={"seed": seed})})
+
+
 def _sim_cfg(cfg: HandoverConfig) -> HandoverConfig:
     """The same config with the simulated camera and perception backends selected."""
     return cfg.model_copy(update={
-        "cameras": cfg.cameras.model_copy(update={"type": "sim"}),
+        "cameras": retype(cfg.cameras, SimCamerasConfig),
         "perception": cfg.perception.model_copy(update={"type": "sim"}),
-        "robot": cfg.robot.model_copy(update={"type": "sim"}),
-        "gripper": cfg.gripper.model_copy(update={"type": "sim"}),
+        "robot": retype(cfg.robot, SimRobotConfig),
+        "gripper": retype(cfg.gripper, SimGripperConfig),
     })
 
 
@@ -68,8 +84,9 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
     worst = ExitCode.OK
     index = 0
     for spec, seed in specs:
-        cell, stop_world = build_mujoco_cell(cfg, spec, seed=seed)
-        run_cfg = cfg.model_copy(update={"run": cfg.run.model_copy(update={"trials": trials_each, "seed": seed})})
+        run_cfg = trial_config(cfg, spec, seed)
+        run_cfg = run_cfg.model_copy(update={"run": run_cfg.run.model_copy(update={"trials": trials_each})})
+        cell = build_cell(run_cfg, clock=time.monotonic)
         runtime = Runtime(run_cfg, cell, records, first_trial=index)
         if video_dir is not None:
             from handover.video import attach_video
@@ -84,7 +101,7 @@ def run_trials(cfg: HandoverConfig, records: RunRecords, specs: Iterator[tuple[T
             records.event("configuration_failed", object=spec.object if spec else "", error=str(exc))
             code = ExitCode.TASK_FAILED
         finally:
-            stop_world()
+            cell.close()
         _record_runtime_figures(records, spec, list(range(index, index + trials_each)),
                                 target_max_age_s=cfg.task.target_max_age_s)
         index += trials_each

@@ -14,15 +14,18 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+from control.backends.base import RobotBackend
+from control.config import ControlConfig, SimGripperConfig, SimRobotConfig
 from control.interface import Gripper
 from core.geometry import translate_along_z
 from core.scene import TrialMetrics, TrialSetup
 from core.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
 from perception.cameras.base import Camera
+from perception.config import CamerasConfig
 from perception.pipeline import Perceiver
 from sim.config import ScriptedConfig
 
@@ -176,6 +179,40 @@ class ScriptedCamera(Camera):
         frame = CameraFrame(camera=self.name, index=self._index, t_s=self._clock(), image=self._image)
         self._index += 1
         return frame
+
+    def close(self) -> None:
+        pass
+
+
+class ScriptedWorld:
+    """The scripted cell (``cameras.type: scripted``): the person is the scene, the cameras draw
+    blank frames, the ``type: sim`` gripper feels the object the person holds and the arm is the
+    kinematic simulator. Nothing here runs a thread of its own; ``close()`` has nothing to stop.
+    ``cfg``: the ``handover.config.HandoverConfig`` (its scripted, run and task sections)."""
+
+    def __init__(self, cfg: Any, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.person = ScriptedPerson(cfg.scripted, seed=cfg.run.seed,
+                                     delivery_xy_m=(cfg.task.delivery_pose[0], cfg.task.delivery_pose[1]), clock=clock)
+        self.scene = self.person
+
+    def cameras(self, cfg: CamerasConfig, *, clock: Callable[[], float]) -> list[Camera]:
+        from sim.cell import view_calibration
+
+        return [ScriptedCamera(view_calibration(v), v.fps, clock=clock) for v in cfg.views]
+
+    def robot_backend(self, cfg: SimRobotConfig, control_cfg: ControlConfig, *,
+                      clock: Callable[[], float]) -> RobotBackend:
+        from control.factory import kinematic_backend
+
+        return kinematic_backend(cfg, control_cfg, clock=clock)
+
+    def gripper(self, cfg: SimGripperConfig, *, clock: Callable[[], float], sleep: Callable[[float], None]) -> Gripper:
+        from control.gripper.sim import SimGripper
+
+        return SimGripper(cfg, object_probe=self.person.probe, clock=clock, sleep=sleep)
+
+    def stats(self) -> dict[str, float]:
+        return {}  # no physics, no renders
 
     def close(self) -> None:
         pass

@@ -56,21 +56,27 @@ def test_every_package_of_the_repository_is_under_the_contracts() -> None:
     assert installed == layered
 
 
-def test_the_simulators_cameras_reach_the_factory_by_registration() -> None:
-    """perception imports no sim: ``cameras.type: scripted`` works once the application loads ``sim.cameras``."""
+def test_the_simulators_cameras_reach_the_factory_through_its_world() -> None:
+    """perception imports no sim: ``cameras.type: scripted`` needs the world the application builds
+    (``handover.cell.make_world``), which the factory is handed."""
     probe = ("from core.errors import NotAvailableError\n"
              "from perception.cameras.factory import make_cameras\n"
-             "from perception.config import CamerasConfig\n"
-             "cfg = CamerasConfig(type='scripted')\n"
+             "from perception.config import ScriptedCamerasConfig\n"
+             "import sys\n"
+             "cfg = ScriptedCamerasConfig()\n"
              "try:\n"
              "    make_cameras(cfg)\n"
              "except NotAvailableError as exc:\n"
-             "    print('unregistered:', exc)\n"
-             "import sim.cameras\n"
-             "print('registered:', sorted(type(c).__name__ for c in make_cameras(cfg)), len(cfg.views))\n")
+             "    print('no world:', exc)\n"
+             "print('sim loaded:', any(m == 'sim' or m.startswith('sim.') for m in sys.modules))\n"
+             "from handover.config import load_config\n"
+             "from handover.cell import make_world\n"
+             "world = make_world(load_config(None, ['cameras.type=scripted', 'perception.type=scripted']))\n"
+             "print('world:', sorted(type(c).__name__ for c in make_cameras(cfg, world=world)), len(cfg.views))\n")
     out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
-    assert lines[0].startswith("unregistered: cameras.type scripted is the simulator's")
-    names, views = lines[1].removeprefix("registered: ").rsplit(" ", 1)
+    assert lines[0].startswith("no world: cameras.type scripted renders a simulated world")
+    assert lines[1] == "sim loaded: False"
+    names, views = lines[2].removeprefix("world: ").rsplit(" ", 1)
     assert names == str(["ScriptedCamera"] * int(views)) and int(views) >= 1

@@ -1,29 +1,30 @@
 """Choose the camera backend by ``cameras.type``; hardware libraries are imported only when chosen.
 
-The real backends (``realsense``, ``recording``) are built here. Camera types of the packages above
-perception (the simulator's ``scripted``: ``sim.cameras``) register a builder with
-``register_camera_type`` when the application imports them, so perception never imports them.
+``scripted`` and ``sim`` are the cameras of a simulated world (the scripted person, the MuJoCo
+cell): the application builds the world and passes it in; this module never imports ``sim``.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 from core.errors import InputError, NotAvailableError
 from perception.cameras.base import Camera
 from perception.cameras.calibration_file import load_calibration
 from perception.cameras.recording import make_recording_cameras
-from perception.config import CameraConfig, CamerasConfig
+from perception.config import CamerasConfig, RealSenseCamerasConfig, RealSenseViewConfig
 
-# ``build(cameras_config, clock)`` -> one camera per configured view.
-CameraBuilder = Callable[[CamerasConfig, Callable[[], float]], list[Camera]]
-_REGISTERED: dict[str, CameraBuilder] = {}
+# The camera types a simulated world provides.
+WORLD_CAMERA_TYPES = ("scripted", "sim")
 
 
-def register_camera_type(type_name: str, build: CameraBuilder) -> None:
-    """Make ``cameras.type: <type_name>`` build its cameras with ``build`` (a later registration replaces it)."""
-    _REGISTERED[type_name] = build
+class SimulatedCameraWorld(Protocol):
+    """A simulated world whose cameras ``cameras.type`` scripted or sim reads (``sim.build.SimWorld``,
+    ``sim.scripted.ScriptedWorld``)."""
+
+    def cameras(self, cfg: CamerasConfig, *, clock: Callable[[], float]) -> list[Camera]: ...
 
 
 # Colour modes of the D435i's RGB sensor (width, height).
@@ -31,11 +32,15 @@ D435I_COLOR_MODES = {(1920, 1080), (1280, 720), (960, 540), (848, 480), (640, 48
                      (320, 240), (320, 180)}
 
 
-def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monotonic) -> list[Camera]:
-    """One camera per configured view. Raises ``InputError`` for a bad calibration file or recording."""
-    build = _REGISTERED.get(cfg.type)
-    if build is not None:
-        return build(cfg, clock)
+def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monotonic,
+                 world: SimulatedCameraWorld | None = None) -> list[Camera]:
+    """One camera per configured view, not opened. Raises ``InputError`` for a bad calibration file
+    or recording, ``NotAvailableError`` for a simulated camera type without its ``world``."""
+    if cfg.type in WORLD_CAMERA_TYPES:
+        if world is None:
+            raise NotAvailableError(f"cameras.type {cfg.type} renders a simulated world, and none was built: run it "
+                                    f"through handover run, sim, record or doctor (handover.cell builds it)")
+        return world.cameras(cfg, clock=clock)
     if cfg.type == "realsense":
         return [make_realsense_camera(v, cfg, clock=clock) for v in cfg.views]
     if cfg.type == "recording":
@@ -44,16 +49,10 @@ def make_cameras(cfg: CamerasConfig, *, clock: Callable[[], float] = time.monoto
         return make_recording_cameras(cfg.recording, [v.name for v in cfg.views], clock=clock,
                                       speed=cfg.playback_speed, strict=cfg.strict_recording,
                                       ordered=True)  # the camera threads read the views at once
-    if cfg.type == "scripted":
-        raise NotAvailableError("cameras.type scripted is the simulator's (sim.cameras) and is not loaded in this "
-                                "program; run it through handover, which loads it")
-    raise NotAvailableError(
-        f"cameras.type {cfg.type!r} is not available yet in this release (the simulator camera backend "
-        f"comes with its issue); use cameras.type: scripted, realsense or recording"
-    )
+    raise NotAvailableError(f"cameras.type {cfg.type!r} is not one of: scripted, sim, realsense, recording")
 
 
-def make_realsense_camera(view: CameraConfig, cfg: CamerasConfig, *,
+def make_realsense_camera(view: RealSenseViewConfig, cfg: RealSenseCamerasConfig, *,
                           clock: Callable[[], float] = time.monotonic) -> Camera:
     """A live D435i by serial; its calibration file is required and must match the configured size."""
     from perception.cameras.realsense import RealSenseCamera

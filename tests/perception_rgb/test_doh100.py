@@ -16,6 +16,7 @@ import torch
 
 from benchmarks.random_weights import authors_state_dict, save_checkpoint
 from benchmarks.synthetic_hand import scene
+from core.configbase import backend_config
 from core.errors import InputError, NotAvailableError
 from perception.config import HandConfig, ObjectConfig
 from perception.hands.base import HandDetection, box_from_landmarks
@@ -36,7 +37,7 @@ def small_cfg(weights: str, **kw) -> ObjectConfig:
                 doh100_hand_thresh=1e-4, doh100_object_thresh=1e-4, doh100_min_hand_iou=0.0,
                 min_area_ratio=0.001, max_area_ratio=100.0)
     base.update(kw)
-    return ObjectConfig(**base)
+    return backend_config(ObjectConfig, **base)
 
 
 @pytest.fixture(scope="module")
