@@ -460,8 +460,9 @@ class ServoArm(Arm):
         p_cmd = self._p_cmd
 
         # Hand zone: distance from the commanded TCP, less the way it goes before a deceleration
-        # can start (the jerk ramp from full acceleration plus two cycles); outside the zone the
-        # cap is the speed that can still brake to the zone's speed at its edge.
+        # can start (_reaction_time_s: the jerk ramp from the present acceleration plus two
+        # cycles); outside the zone the cap is the speed that can still brake to the zone's speed
+        # at its edge. The motion's own top speed (free space or toward a person) is the ceiling.
         near_ok = sp.near_hand_ok if sp is not None else False
         top_mps = self._cap_free_mps if sp is not None and sp.free_space else self._cap_lin_mps
         hand_cap = top_mps

@@ -284,8 +284,12 @@ class HandoverTask:
                 self._home_waypoints.insert(-1, T)
             if backed_m < self.cfg.backout_slow_m:
                 self.arm.set_speed_factor(self.cfg.place_speed_factor)
-        T_first = self._home_waypoints.pop(0)
-        self._command_move(T_first, free_space=not self._home_waypoints)
+        self._command_next_home_waypoint()
+
+    def _command_next_home_waypoint(self) -> None:
+        """Send the next pose on the way home; the last leg (home itself) runs in free space."""
+        T = self._home_waypoints.pop(0)
+        self._command_move(T, free_space=not self._home_waypoints)
 
     def _backed_out_m(self, T_now: Mat4) -> float | None:
         """How far (m) the TCP has backed out along the approach axis from where the fingers were
@@ -710,8 +714,7 @@ class HandoverTask:
             # A waypoint: passing it is enough (the arm need not stop), as for the retract.
             if await self._arrived(now, arm, settle=False):
                 self.arm.set_speed_factor(1.0)  # clear of the object: full speed from here
-                T = self._home_waypoints.pop(0)
-                self._command_move(T, free_space=not self._home_waypoints)
+                self._command_next_home_waypoint()
             return
         if await self._arrived(now, arm) and not self.gripper_busy:
             await self.homed(reason="at home")

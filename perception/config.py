@@ -44,6 +44,12 @@ def _default_views() -> list[CameraConfig]:
     return [CameraConfig(name="left"), CameraConfig(name="right")]
 
 
+def _require_unique(values: list[str], what: str) -> None:
+    """Raise ``ValueError`` naming ``what`` when ``values`` repeat one."""
+    if len(set(values)) != len(values):
+        raise ValueError(f"{what} must be unique, got {values}")
+
+
 class _CamerasCommon(Section):
     """The keys of every camera backend."""
 
@@ -57,9 +63,7 @@ class _CamerasCommon(Section):
 
     @model_validator(mode="after")
     def _unique(self) -> "_CamerasCommon":
-        names = [v.name for v in self.views]
-        if len(set(names)) != len(names):
-            raise ValueError(f"camera names must be unique, got {names}")
+        _require_unique([v.name for v in self.views], "camera names")
         return self
 
 
@@ -86,9 +90,7 @@ class RealSenseCamerasConfig(_CamerasCommon):
 
     @model_validator(mode="after")
     def _serials(self) -> "RealSenseCamerasConfig":
-        serials = [v.serial for v in self.views]
-        if len(set(serials)) != len(serials):
-            raise ValueError(f"camera serials must be unique, got {serials}")
+        _require_unique([v.serial for v in self.views], "camera serials")
         return self
 
 
