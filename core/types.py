@@ -167,8 +167,11 @@ class HandoverTarget:
 
     ``t_s`` is the capture time of the frame it came from, so its age is ``now - t_s``.
     ``valid`` is False when the frame had no hand-object pair in every view or the triangulation
-    check failed. The grasp fields may still be set then (the kept grasps re-anchored on a fresh
-    wrist pose); they are ``None`` when there is nothing to act on.
+    check failed, or when no grasp could be chosen. The grasp fields may still be set then (the kept
+    grasps re-anchored on a fresh wrist pose); they are ``None`` when there is nothing to act on.
+    ``centroid_checked`` says that ``object_centroid_base`` was triangulated from a pair that passed
+    the check, whether or not a grasp came of it: the state machine sees a withdrawn or dropped
+    object by it even after the object has left the workspace box.
     """
 
     t_s: float
@@ -184,6 +187,7 @@ class HandoverTarget:
     object_points_base: Points | None = None  # the kept reconstruction, on the latest wrist pose
     v_base_mps: NDArray[np.float64] | None = None  # velocity of the grasp point, for a moving target
     quality: float | None = None
+    centroid_checked: bool = False
 
     def age_s(self, now_s: float) -> float:
         return now_s - self.t_s

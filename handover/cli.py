@@ -313,7 +313,7 @@ def cmd_eval_perception(args: argparse.Namespace) -> ExitCode:
 
 
 def cmd_doctor(args: argparse.Namespace) -> ExitCode:
-    from handover.doctor import run_doctor
+    from handover.doctor import exit_code, run_doctor
 
     cfg = _load(args)
     rows = run_doctor(cfg)
@@ -321,7 +321,7 @@ def cmd_doctor(args: argparse.Namespace) -> ExitCode:
     for r in rows:
         status = "FAIL" if not r.ok else ("warn" if getattr(r, "warn", False) else "ok  ")
         print(f"{status}  {r.name:<{width}}  {r.detail}")
-    return ExitCode.OK if all(r.ok for r in rows) else ExitCode.HARDWARE
+    return exit_code(rows)
 
 
 def cmd_report(args: argparse.Namespace) -> ExitCode:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from handover.config import HandoverConfig
-from core.errors import InputError
+from core.errors import ExitCode, InputError
 
 log = logging.getLogger(__name__)
 
@@ -23,6 +23,9 @@ class Check:
     ok: bool
     detail: str
     warn: bool = False  # passes, but the operator should look (e.g. an old calibration)
+    # A failed check of a file or a config value (a calibration, weights) rather than of a device:
+    # doctor then exits 2 (input) unless a device failed too (3, hardware).
+    input_problem: bool = False
 
 
 def _camera_checks(cfg: HandoverConfig) -> list[Check]:
@@ -48,12 +51,13 @@ def _camera_checks(cfg: HandoverConfig) -> list[Check]:
         if not v.calibration:
             rows.append(Check(f"calibration {v.name}", cfg.cameras.type in ("scripted", "sim"),
                               "built-in simulated cell" if cfg.cameras.type in ("scripted", "sim") else
-                              "no calibration file set in cameras.views[].calibration; run calibrate-handeye"))
+                              "no calibration file set in cameras.views[].calibration; run calibrate-handeye",
+                              input_problem=True))
             continue
         try:
             load_calibration(v.calibration, v.name)
         except InputError as exc:
-            rows.append(Check(f"calibration {v.name}", False, str(exc)))
+            rows.append(Check(f"calibration {v.name}", False, str(exc), input_problem=True))
             continue
         age_d = (time.time() - Path(v.calibration).stat().st_mtime) / DAY_S
         old = age_d > cfg.calibration.max_age_days
@@ -119,7 +123,15 @@ def _perception_checks(cfg: HandoverConfig) -> list[Check]:
     """Each configured perception backend: package importable, weights present and loadable."""
     from perception.checks import backend_checks
 
-    return [Check(r.name, r.ok, r.detail) for r in backend_checks(cfg.perception)]
+    return [Check(r.name, r.ok, r.detail, input_problem=True) for r in backend_checks(cfg.perception)]
+
+
+def exit_code(rows: list[Check]) -> ExitCode:
+    """0 when every check passed; 3 when a device failed; 2 when only files or config values did."""
+    failed = [r for r in rows if not r.ok]
+    if not failed:
+        return ExitCode.OK
+    return ExitCode.BAD_INPUT if all(r.input_problem for r in failed) else ExitCode.HARDWARE
 
 
 def run_doctor(cfg: HandoverConfig) -> list[Check]:
@@ -134,6 +146,6 @@ def run_doctor(cfg: HandoverConfig) -> list[Check]:
         check_backends(cfg)
         rows += _camera_checks(cfg)
     except NotAvailableError as exc:  # the cell cannot be assembled: its cameras are not read
-        rows.append(Check("cell", False, str(exc)))
+        rows.append(Check("cell", False, str(exc), input_problem=True))  # backends that do not fit together
     rows += _perception_checks(cfg)
     return rows

@@ -44,6 +44,8 @@ STATES = [
     "stopped",
 ]
 # States from which a trial can still be aborted.
+# The states that follow the hand with _tracked_target, and so watch for a withdrawn object.
+TRACKING_STATES = ("approaching", "standoff", "grasping")
 ACTIVE_STATES = ["waiting_for_object", "approaching", "standoff", "grasping", "retracting", "delivering"]
 
 TRANSITIONS: list[dict[str, Any]] = [
@@ -189,6 +191,7 @@ class HandoverTask:
         self._last_grasp_pos: tuple[float, Any] | None = None
         self._min_object_range_m = float("inf")
         self._max_object_z_m = -float("inf")
+        self._object_gone = ""  # why the object counts as withdrawn or dropped, once it does
         self._grip_future: asyncio.Future[GripResult] | None = None
         self._grip_kind = ""
         self._approach_start_s: float | None = None
@@ -353,6 +356,8 @@ class HandoverTask:
                 self._last_valid_s = item.t_s
             if tgt.T_base_grasp is not None:
                 self._update_speed(tgt)
+            if self.state in TRACKING_STATES:
+                self._note_object(tgt)
         if now - item.t_s > self.cfg.target_max_age_s:
             return None, False
         # A fresh grasp is acted on even when this frame failed the pair/triangulation check (it
@@ -382,6 +387,9 @@ class HandoverTask:
         if now - self._last_valid_s > self.cfg.no_object_timeout_s:
             await self.abort(reason=self._no_pair_reason())
             return None
+        if self._object_gone:
+            await self.abort(reason=self._object_gone)
+            return None
         if tgt is None:
             problem = self._problem()
             if self._hold_since_s is None:
@@ -394,22 +402,28 @@ class HandoverTask:
                 await self.abort(reason=f"{problem}: {why}" if problem else why)
             return None
         self._hold_since_s = None
-        if tgt.valid and tgt.object_centroid_base is not None:
-            # Only validated (triangulated) centroids count: a kept grasp re-anchored on the wrist
-            # says nothing new about where the object is.
-            p = np.asarray(tgt.object_centroid_base)
-            rng = float(np.linalg.norm(p[:2]))
-            self._min_object_range_m = min(self._min_object_range_m, rng)
-            self._max_object_z_m = max(self._max_object_z_m, float(p[2]))
-            fell_m = self._max_object_z_m - float(p[2])
-            if fell_m > self.cfg.withdraw_m:
-                await self.abort(reason=f"object fell {fell_m:.2f} m from the hand")
-                return None
-            if rng > self._min_object_range_m + self.cfg.withdraw_m:
-                await self.abort(reason=f"object withdrawn by {rng - self._min_object_range_m:.2f} m")
-                return None
         self._last_target = tgt
         return tgt
+
+    def _note_object(self, tgt: HandoverTarget) -> None:
+        """Watch the object for a withdrawal or a fall, on every new result of a tracking state.
+
+        Only triangulated centroids that passed the check count (a kept grasp re-anchored on the
+        wrist says nothing new about where the object is), but they count whether or not a grasp
+        came of them: an object pulled back out of the workspace box leaves no grasp, and a
+        loaded machine may deliver no result from the short stretch in between.
+        """
+        if not tgt.centroid_checked or tgt.object_centroid_base is None or self._object_gone:
+            return
+        p = np.asarray(tgt.object_centroid_base)
+        rng = float(np.linalg.norm(p[:2]))
+        self._min_object_range_m = min(self._min_object_range_m, rng)
+        self._max_object_z_m = max(self._max_object_z_m, float(p[2]))
+        fell_m = self._max_object_z_m - float(p[2])
+        if fell_m > self.cfg.withdraw_m:
+            self._object_gone = f"object fell {fell_m:.2f} m from the hand"
+        elif rng > self._min_object_range_m + self.cfg.withdraw_m:
+            self._object_gone = f"object withdrawn by {rng - self._min_object_range_m:.2f} m"
 
     def _problem(self) -> str | None:
         return self._perception_problem() if self._perception_problem is not None else None

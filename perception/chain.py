@@ -107,7 +107,7 @@ class ChainPerceiver(Perceiver):
         return HandoverTarget(t_s=frame.t_s, frame_index=frame.index, valid=False, reason=reason,
                               T_base_wrist=obs.T_base_wrist if obs else None,
                               object_centroid_base=obs.object_centroid_base if obs else None,
-                              hand_points_base=hand)
+                              centroid_checked=bool(obs is not None and obs.valid), hand_points_base=hand)
 
     def process(self, frame: StereoFrame, T_base_tcp: Mat4) -> HandoverTarget:
         """One frame. Only a valid observation (a pair in every view, triangulation passed) may
@@ -183,4 +183,5 @@ class ChainPerceiver(Perceiver):
             T_base_standoff=c.T_base_standoff, width_m=c.width_m, T_base_wrist=obs.T_base_wrist,
             object_centroid_base=obs.object_centroid_base, hand_points_base=kept.hand_points_wrist @ R.T + t,
             object_points_base=kept.object_points_wrist @ R.T + t, quality=kept.quality,
+            centroid_checked=obs.valid,
         )

@@ -257,7 +257,7 @@ class ScriptedPerceiver(Perceiver):
             t_s=frame.t_s, frame_index=frame.index, valid=True, T_base_grasp=T_grasp,
             T_base_standoff=translate_along_z(T_grasp, -self.task.standoff_m), width_m=self.person.cfg.object_width_m,
             object_centroid_base=p, hand_points_base=None if self.person.attached else self.person.hand_points(p),
-            quality=None,
+            quality=None, centroid_checked=True,
         )
 
     def reset(self) -> None:

@@ -153,4 +153,5 @@ def side_grasp_target(p_base: np.ndarray, *, t_s: float, frame_index: int, stand
     if not valid:
         return HandoverTarget(t_s=t_s, frame_index=frame_index, valid=False, reason=reason or "no pair")
     return HandoverTarget(t_s=t_s, frame_index=frame_index, valid=True, T_base_grasp=T, T_base_standoff=S,
-                          width_m=0.07, object_centroid_base=p_base.copy(), hand_points_base=hand)
+                          width_m=0.07, object_centroid_base=p_base.copy(), hand_points_base=hand,
+                          centroid_checked=True)

@@ -179,6 +179,34 @@ async def test_withdrawn_object_makes_the_arm_back_off(tmp_path: Path) -> None:
     assert np.allclose(arm.T[:3, 3], pose_from_vector(TaskConfig().home_pose)[:3, 3], atol=0.03)
 
 
+async def test_an_object_pulled_out_of_the_workspace_counts_as_withdrawn(tmp_path: Path) -> None:
+    # As in the MuJoCo cell on a loaded machine: once the object is a few centimetres back no grasp
+    # passes the workspace box, so every result after that carries the triangulated centroid and
+    # no grasp. The withdrawal must still be seen (it was "perception stale" or the 10 s rule).
+    def script(t: float, i: int):
+        dx = max(0.0, t - 0.15) * 1.5
+        p = OBJECT_P + np.array([dx, 0.0, 0.0])
+        if dx < 0.05:
+            return side_grasp_target(p, t_s=time.monotonic(), frame_index=i)
+        return HandoverTarget(t_s=time.monotonic(), frame_index=i, valid=False, object_centroid_base=p,
+                              centroid_checked=True, reason="all 10 grasps lie outside the workspace box")
+    arm = FakeArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.2)
+    out, path, arm, gripper, _ = await run(tmp_path, script, arm=arm)
+    assert out.outcome == "aborted" and "withdrawn" in out.failure, out.failure
+    assert path[-3:] == ["aborted", "homing", "done"]
+
+
+async def test_a_centroid_that_failed_the_check_never_counts_as_withdrawn(tmp_path: Path) -> None:
+    # A pair that failed the triangulation check says nothing about where the object is.
+    def script(t: float, i: int):
+        if t > 0.15 and i % 2:
+            return HandoverTarget(t_s=time.monotonic(), frame_index=i, valid=False, reason="triangulation check failed",
+                                  object_centroid_base=OBJECT_P + np.array([0.5, 0.0, 0.0]))
+        return side_grasp_target(OBJECT_P, t_s=time.monotonic(), frame_index=i)
+    out, _, _, _, _ = await run(tmp_path, script)
+    assert out.outcome == "delivered", out.failure
+
+
 async def test_protective_stop_enters_stopped_and_never_moves(tmp_path: Path) -> None:
     n_targets: list[int] = []
 

@@ -67,4 +67,4 @@ def test_doctor_prints_the_perception_rows_and_fails_on_a_missing_checkpoint(tmp
     assert any(line.startswith("FAIL") and "object doh100" in line and "perception.object.weights" in line
                for line in lines), r.stdout
     assert any("hand mediapipe" in line for line in lines)
-    assert r.returncode != 0
+    assert r.returncode == 2  # a missing file is bad input, not a hardware fault
