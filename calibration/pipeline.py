@@ -237,8 +237,9 @@ def solve_detections(det: Detections, folder: SampleFolder, setup: Setup, method
     G = opencv_inputs(poses, setup)
     u, info = estimate(X, q.Z, G, [v.object_points for v in views], [v.image_points for v in views], intr.K, intr.dist)
     if not use_refined:  # the Jacobian describes the least-squares fit, not a closed-form answer
+        # Each resample is solved near the full data's answer (one Tsai solve instead of its frame search).
         u = bootstrap(X, lambda idx: solve_handeye([poses[i] for i in idx], [views[i].T_cam_board for i in idx],
-                                                   setup, method), len(items), u.sigma_px)
+                                                   setup, method, near=X), len(items), u.sigma_px)
     tips: tuple[Candidate, ...] = ()
     if max(u.position_mm) > cfg.warn_position_sd_mm or max(u.rotation_deg) > cfg.warn_rotation_sd_deg:
         Vs = [invert(X) @ invert(g) @ q.Z for g in G]

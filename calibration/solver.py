@@ -95,18 +95,23 @@ def consistency(G: Sequence[Mat4], T_cam_board: Sequence[Mat4], X: Mat4) -> floa
     return float(np.sqrt(np.mean(np.sum((pos - pos.mean(axis=0)) ** 2, axis=1))) + 0.1 * np.sqrt(np.mean(ang**2)))
 
 
-def solve_handeye(T_base_tcp: Sequence[Mat4], T_cam_board: Sequence[Mat4], setup: Setup, method: str) -> Mat4:
+def solve_handeye(T_base_tcp: Sequence[Mat4], T_cam_board: Sequence[Mat4], setup: Setup, method: str, *,
+                  near: Mat4 | None = None) -> Mat4:
     """X = ``T_base_cam`` (eye-to-hand) or ``T_tcp_cam`` (eye-in-hand) by ``method``.
 
     Tsai is solved in an auxiliary frame where the rotation sought is small: first in each candidate
     frame (the most self-consistent estimate wins), then once more in the frame that turns that
-    estimate to identity. Raises ``SolveError``.
+    estimate to identity. ``near``, an answer known to be close (the full data's, when solving a
+    bootstrap resample), skips the search: Tsai is solved once, in the frame that turns ``near``
+    to identity, which is where the search would end. Raises ``SolveError``.
     """
     if method not in METHODS:
         raise SolveError(f"unknown hand-eye method {method!r}; known: {', '.join(METHODS)}")
     G = opencv_inputs(T_base_tcp, setup)
     if method != "tsai":
         return raw_opencv(G, T_cam_board, method)
+    if near is not None:
+        return _in_aux_frame(G, T_cam_board, method, near[:3, :3].T)
     best: tuple[float, Mat4] | None = None
     for A in _CANDIDATES:
         try:

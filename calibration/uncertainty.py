@@ -37,7 +37,8 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 AXES = ("x", "y", "z")
-# Resamples of a closed-form answer's bootstrap (a closed-form solve takes about a millisecond).
+# Resamples of a closed-form answer's bootstrap (one closed-form solve each: 1-10 ms; Tsai is solved near
+# the full answer, see solver.solve_handeye's ``near``).
 BOOTSTRAP_REPS = 200
 # Wider --auto translations tried by ``auto_advice`` (calibration.translation_m allows up to 0.3 m),
 # and the share of the planned views that must show the whole board.

@@ -3,7 +3,9 @@
 One ``ChainPerceiver`` runs on the perception worker thread. Grasps are planned in the wrist frame
 only when the kept reconstruction changes, and re-anchored on the latest wrist pose every frame
 (T_base_grasp = T_base_wrist T_wrist_grasp), so the selected grasp follows the hand between
-reconstructions. The result is stamped with the frame's capture time.
+reconstructions. The result is stamped with the frame's capture time. With
+``perception.reconstruction.background`` the reconstruction runs on a thread of its own
+(``perception/reconstruction/background.py``) and every frame still gets a target at once.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from perception.observer import Observer
 from perception.config import PerceptionConfig
 from perception.pipeline import Perceiver
 from perception.reconstruction import ReconstructionTracker, Reconstructor, make_reconstructor
+from perception.reconstruction.background import BackgroundReconstruction
 
 log = logging.getLogger(__name__)
 
@@ -67,9 +70,12 @@ class ChainPerceiver(Perceiver):
     """Observer + reconstruction + keep-best tracking + antipodal grasps + nearest-grasp selection."""
 
     def __init__(self, observer: Observer, reconstructor: Reconstructor, tracker: ReconstructionTracker,
-                 planner: AntipodalPlanner, selector: GraspSelector) -> None:
+                 planner: AntipodalPlanner, selector: GraspSelector, *, background: bool = False) -> None:
         self.observer = observer
         self.reconstructor = reconstructor
+        # Looked up at each call, so a wrapper set on ``reconstructor`` later (the sim's scorer) is used.
+        self.background = BackgroundReconstruction(lambda f, o: self.reconstructor.reconstruct(f, o)) \
+            if background else None
         self.tracker = tracker
         self.planner = planner
         self.selector = selector
@@ -86,10 +92,12 @@ class ChainPerceiver(Perceiver):
         selector = GraspSelector(p.grasps, reachable=reachable, workspace_min_m=cfg.safety.workspace.min_m,
                                  workspace_max_m=cfg.safety.workspace.max_m, standoff_m=cfg.task.standoff_m)
         return cls(observer, make_reconstructor(p.reconstruction), ReconstructionTracker.from_config(p.reconstruction),
-                   AntipodalPlanner(p.grasps), selector)
+                   AntipodalPlanner(p.grasps), selector, background=p.reconstruction.background)
 
     def reset(self) -> None:
         self.observer.reset()
+        if self.background is not None:
+            self.background.reset()
         self.tracker.reset()
         self.selector.reset()
         self._planned_for = None
@@ -108,6 +116,18 @@ class ChainPerceiver(Perceiver):
                               T_base_wrist=obs.T_base_wrist if obs else None,
                               object_centroid_base=obs.object_centroid_base if obs else None,
                               centroid_checked=bool(obs is not None and obs.valid), hand_points_base=hand)
+
+    def _reconstruct(self, frame: StereoFrame, obs: Observation) -> Reconstruction | None:
+        """Offer a valid observation to the reconstruction (in line, or to the background thread and
+        the finished result of an earlier frame to the tracker); returns the kept reconstruction."""
+        if self.background is None:
+            return self.tracker.update(self.reconstructor.reconstruct(frame, obs)) if obs.valid else self.tracker.kept
+        done = self.background.take()
+        if done is not None:
+            self.tracker.update(done)
+        if obs.valid:
+            self.background.offer(frame, obs)
+        return self.tracker.kept
 
     def process(self, frame: StereoFrame, T_base_tcp: Mat4) -> HandoverTarget:
         """One frame. Only a valid observation (a pair in every view, triangulation passed) may
@@ -129,10 +149,7 @@ class ChainPerceiver(Perceiver):
             self.stats.valid_observations += 1
         if obs.T_base_wrist is None:
             return self._invalid(frame, why or "no wrist pose", obs)
-        if obs.valid:
-            kept = self.tracker.update(self.reconstructor.reconstruct(frame, obs))
-        else:
-            kept = self.tracker.kept
+        kept = self._reconstruct(frame, obs)
         if kept is None:
             return self._invalid(frame, why or "no reconstruction kept yet", obs)
         if kept is not self._planned_for:

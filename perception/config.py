@@ -313,6 +313,12 @@ class _ReconstructionCommon(Section):
     reset_after_failures: int = Field(default=10, ge=1, le=1000)
     # A reconstruction with fewer hand or object points than this (after outlier removal) is empty.
     min_points: int = Field(default=10, ge=4, le=100000)
+    # True: reconstruct on a thread of its own (perception/reconstruction/background.py). A valid
+    # frame is handed over whenever that thread is idle and the others skip the reconstruction,
+    # but every frame still re-anchors the kept grasps on its own wrist pose, so targets keep the
+    # camera's rate and age whatever one reconstruction costs. For a backend slower than the frame
+    # interval on the machine it runs on; False reconstructs every valid frame in line.
+    background: bool = False
 
     @model_validator(mode="after")
     def _sizes(self) -> "_ReconstructionCommon":
@@ -368,6 +374,9 @@ class StereoHOReconstructionConfig(_ReconstructionCommon):
     type: Literal["stereoho"] = "stereoho"
     weights: str = ""  # StereoHO checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
+    # On a CPU one reconstruction takes ~150-200 ms, longer than the frame interval: in line, every
+    # target would be older than task.target_max_age_s when it arrived. With a GPU (~25 ms) set false.
+    background: bool = True
     # Model sizes and inference settings.
     stereoho: StereoHOConfig = StereoHOConfig()
 

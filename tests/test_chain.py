@@ -87,3 +87,46 @@ def test_a_new_reconstruction_without_grasps_keeps_the_old_grasps_clear_of_its_h
     assert second.valid and 0 < len(chain._grasps) <= n_before
     # Every grasp kept is still clear of the new hand points.
     assert chain.planner.hand_clear(chain._grasps.T_wrist_grasp, chain.tracker.kept.hand_points_wrist).all()
+
+
+def test_a_background_reconstruction_never_holds_up_a_target() -> None:
+    # The real visual hull, slowed to 0.3 s a call as StereoHO is on a loaded CPU (the wrapper is
+    # the slow machine). Every frame must still come back at once; the grasp appears with the first
+    # finished reconstruction and then follows the wrist as with one in line.
+    import threading
+    import time
+
+    scene = make_scene()
+    obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
+    cfg = HandoverConfig.model_validate({"perception": {"reconstruction": {"background": True}, **TOP}})
+    chain = ChainPerceiver.from_config(cfg, ReplayObserver(obs))
+    inner = chain.reconstructor
+    threads: set[str] = set()
+
+    class Slow:
+        def reconstruct(self, frame: StereoFrame, o: Observation):  # type: ignore[no-untyped-def]
+            threads.add(threading.current_thread().name)
+            time.sleep(0.3)
+            return inner.reconstruct(frame, o)
+
+    chain.reconstructor = Slow()  # type: ignore[assignment]
+    tcp = gripper_facing(scene.T_base_wrist[:3, 3])
+    first = time.monotonic()
+    tgt = chain.process(scene.frame, tcp)
+    assert time.monotonic() - first < 0.2 and not tgt.valid and "no reconstruction kept yet" in tgt.reason
+    spent, frames = [], 0
+    deadline = time.monotonic() + 5.0
+    while tgt.T_base_grasp is None and time.monotonic() < deadline:
+        t0 = time.monotonic()
+        tgt = chain.process(scene.frame, tcp)
+        spent.append(time.monotonic() - t0)
+        frames += 1
+        time.sleep(0.03)  # ~30 Hz frames
+    assert tgt.valid and tgt.T_base_grasp is not None, tgt.reason
+    assert frames >= 5 and max(spent[:-1]) < 0.2  # the frames during the reconstruction did not wait for it
+    assert threads and all(name.startswith("reconstruction") for name in threads)
+    # A reset drops a reconstruction in flight: the new handover starts with nothing kept.
+    chain.process(scene.frame, tcp)
+    chain.reset()
+    tgt = chain.process(scene.frame, tcp)
+    assert tgt.T_base_grasp is None and "no reconstruction kept yet" in tgt.reason

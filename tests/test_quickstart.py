@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
+
+from tests.clean_clone import DemoRun, can_run
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -24,19 +25,18 @@ def test_readme_quickstart_has_exactly_the_two_commands() -> None:
 
 
 @pytest.mark.slow
-def test_make_demo_on_a_clean_clone(tmp_path: Path) -> None:
-    if shutil.which("git") is None or not (ROOT / ".git").exists():
+def test_make_demo_on_a_clean_clone(clean_clone_demo: DemoRun) -> None:
+    if not can_run():
         pytest.skip("not a git checkout")
-    clone = tmp_path / "clone"
-    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True, timeout=120)
     # `make test` itself is what runs this test, so the clone runs `make demo` (which builds the same
-    # environment) and the test target's recipe is checked to exist.
-    r = subprocess.run(["make", "demo"], cwd=clone, capture_output=True, text=True, timeout=480)
+    # environment) and the test target's recipe is checked to exist. The clone and `make demo` were
+    # started when collection finished (tests/clean_clone.py); this waits for them.
+    rc, stdout, stderr = clean_clone_demo.finish()
     # The install and the run must work; whether this one simulated handover is delivered is the
     # benchmark's question (a failed trial exits 1, which make reports as 2), so either is accepted
     # here as long as the outcome, the scores and the run folder were printed.
-    assert "trial 0: " in r.stdout and "G=" in r.stdout and "run folder:" in r.stdout, r.stdout[-3000:] + r.stderr[-3000:]
-    delivered = "trial 0: delivered" in r.stdout
-    assert r.returncode == (0 if delivered else 2), r.stderr[-3000:]
-    dry = subprocess.run(["make", "-n", "test"], cwd=clone, capture_output=True, text=True, timeout=60)
+    assert "trial 0: " in stdout and "G=" in stdout and "run folder:" in stdout, stdout[-3000:] + stderr[-3000:]
+    delivered = "trial 0: delivered" in stdout
+    assert rc == (0 if delivered else 2), stderr[-3000:]
+    dry = subprocess.run(["make", "-n", "test"], cwd=clean_clone_demo.clone, capture_output=True, text=True, timeout=60)
     assert dry.returncode == 0 and "pytest" in dry.stdout
