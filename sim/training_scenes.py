@@ -34,7 +34,7 @@ from sim.cell import CAMERA_EYES_M, D435_FX_PX_AT_640, HANDOVER_ZONE_M, default_
 from sim.config import SimConfig  # noqa: E402
 from sim.objects import OBJECTS  # noqa: E402
 from sim.person import OBJECT_BASE_W, PALM_CENTRE_W, PALM_HALF_M, hand_rotation  # noqa: E402
-from sim.world import mujoco_camera_pose  # noqa: E402
+from sim.mjcf import mujoco_camera_pose  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
