@@ -53,7 +53,10 @@ class DemoRun:
 def start() -> DemoRun:
     """Clone the committed tree into a fresh temporary folder and run ``make demo`` there; returns at once."""
     workdir = Path(tempfile.mkdtemp(prefix="handover-clean-clone-"))
-    script = f'git clone -q "{ROOT}" clone && cd clone && exec make demo'
+    # At the lowest CPU priority: the install takes only what the suite leaves idle, so the
+    # real-time tests beside it keep their cores (its own demo trial may then abort; the test
+    # accepts either outcome, as it always has).
+    script = f'git clone -q "{ROOT}" clone && cd clone && exec nice -n 19 make demo'
     proc = subprocess.Popen(["bash", "-c", script], cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     return DemoRun(workdir, proc)

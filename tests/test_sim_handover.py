@@ -43,7 +43,9 @@ def test_nobody_comes_so_the_trial_aborts_after_10_s(tmp_path: Path) -> None:
     s = run_one(tmp_path, TrialSpec("red_cup", False, 1, "never"))
     t = s["trials"][0]
     assert t["outcome"] == "aborted" and "no hand-object pair" in t["failure"] and "10 s" in t["failure"]
-    assert t["phases_s"]["waiting_for_object"] >= 10.0
+    # The 10 s count from the trial's start, which is a moment before the state machine enters
+    # waiting_for_object (a few ms, more on a loaded machine): idle + waiting is what the rule measures.
+    assert t["phases_s"]["idle"] + t["phases_s"]["waiting_for_object"] >= 10.0
     assert t["hand_contacts"] == 0
 
 
