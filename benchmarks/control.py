@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from control.config import ControlConfig, SafetyConfig, SimRobotConfig  # noqa: E402
 from control.factory import make_arm  # noqa: E402
 from control.kinematics import fk  # noqa: E402
+from control.motion import Motion  # noqa: E402
 
 # Targets of the issue, printed beside the figures.
 PERIOD_ERROR_P99_TARGET_MS = 0.5
@@ -85,7 +86,7 @@ def main() -> int:
             T = T0.copy()
             T[:3, 3] = centre + CIRCLE_RADIUS_M * np.array([1.0 - math.cos(omega * t), math.sin(omega * t), 0.0])
             v = CIRCLE_SPEED_MPS * np.array([math.sin(omega * t), math.cos(omega * t), 0.0])
-            arm.set_target(T, stamp_s=now, v_base_mps=v, tracking=True)
+            arm.move(Motion(T, stamp_s=now, v_base_mps=v, tracking=True))
             st = arm.state()
             if t > 2.0:
                 lag.append(float(np.linalg.norm(st.T_base_tcp[:3, 3] - T[:3, 3])))

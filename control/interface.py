@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from control.motion import Motion, StopReport
 from core.types import Mat4, Points
 
 
@@ -39,9 +40,9 @@ class ArmState:
     joints_rad: NDArray[np.float64] | None = None
     # The robot's TCP force reading (N, base frame, not tared); None when it measures none.
     tcp_force_base_n: NDArray[np.float64] | None = None
-    # The change of the vertical force (N) that tripped the force guard (``Arm.set_force_guard``)
-    # and stopped the arm; None while no guard has tripped since it was armed.
-    force_guard_n: float | None = None
+    # The stop condition of the present motion that fired and stopped the arm (``Motion.stop``);
+    # None while none has fired since the last ``move`` or ``hold``.
+    stopped_by: StopReport | None = None
 
 
 @dataclass(frozen=True)
@@ -69,26 +70,16 @@ class Arm(ABC):
         """
 
     @abstractmethod
-    def set_target(
-        self,
-        T_base_tcp: Mat4,
-        *,
-        stamp_s: float,
-        v_base_mps: NDArray[np.float64] | None = None,
-        tracking: bool = False,
-        near_hand_ok: bool = False,
-        free_space: bool = False,
-    ) -> Mat4:
-        """Set the Cartesian setpoint the trajectory runs toward; returns the pose actually accepted.
+    def move(self, motion: Motion) -> Mat4:
+        """Hand the control thread its next motion (it replaces the one before); returns the pose
+        actually accepted. Never blocks for longer than a short lock.
 
-        The pose is clamped into the workspace box (logged as a safety event). ``stamp_s`` is the
-        time of the information behind it; with ``tracking`` the watchdog stops the arm when no
-        fresher setpoint arrives within ``safety.setpoint_max_age_s``. ``near_hand_ok`` lifts the
-        hand-zone stop for this setpoint (the grasp pose itself), not the speed cap. ``free_space``
-        (a motion away from people: the carry, the way home; never a tracking one) may run at
-        ``control.limits.free_space_speed_mps`` instead of ``max_speed_mps``; the hand zone's
-        braking curve caps it near any hand as it caps every motion.
-        Raises ``ValueError`` for a non-finite pose.
+        The pose is clamped into the workspace box (logged as a safety event). The motion's stop
+        condition, if any, is checked by the control loop every cycle; when it fires the arm holds
+        at the measured pose and ``ArmState.stopped_by`` says so. An arm without a force reading
+        never fires a force condition (the caller sees ``tcp_force_base_n`` is None), and an arm
+        that does not evaluate stop conditions at all never reports one: the state machine keeps
+        its own check at its tick rate as the fallback for both.
         """
 
     @abstractmethod
@@ -96,21 +87,8 @@ class Arm(ABC):
         """Hand points (base frame) for the hand speed zone; ``None`` clears them."""
 
     @abstractmethod
-    def set_speed_factor(self, factor: float) -> float:
-        """The application's speed factor (0..1) on top of the envelope's caps: it can only slow
-        the arm (above 1 counts as 1). Returns the factor in effect. Never blocks."""
-
-    @abstractmethod
     def hold(self) -> None:
-        """Decelerate to a stop within the limits and hold there (the setpoint becomes the stop pose)."""
-
-    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0, *, below: bool = False) -> bool:
-        """Arm (``limit_n``) or disarm (None) a guarded stop: once the vertical TCP force differs
-        from ``tare_n`` by ``limit_n`` or more (with ``below``: by less than ``limit_n``, a push
-        that has eased off), the control loop stops the arm where it is within that cycle and
-        reports the change in ``ArmState.force_guard_n``. Never blocks. Returns False where the
-        arm has no such guard (the caller then watches the force itself)."""
-        return False
+        """Decelerate to a stop within the limits and hold there (the present motion ends)."""
 
     @abstractmethod
     def state(self) -> ArmState:

@@ -1,21 +1,20 @@
-"""The control thread: Ruckig online trajectory toward the latest Cartesian setpoint, at the
+"""The control thread: Ruckig online trajectory toward the latest motion's target, at the
 controller's rate, with the safety envelope applied every cycle.
 
-Trajectory state (6 DoF): the TCP position in the base frame (3) and a rotation vector (3). The
-rotation DoFs are re-based on the current commanded orientation every cycle: their position is 0,
-their target the rotation-vector error to the target orientation, and the step Ruckig takes is
-composed onto the commanded orientation. Velocities and accelerations carry over unchanged, so the
-profile stays smooth while the error is recomputed from the true orientation each cycle.
+Each cycle runs the same named stages (``_cycle``): read the state and the present motion
+(evaluating its stop condition), the hand zone's speed cap, the watchdog and the other reasons to
+brake, the Ruckig step (``control.trajectory``), the safety envelope's box on the command, send,
+publish. The hand zone is ``control.hand_zone``; motions and stop conditions ``control.motion``.
 
-Threads: ``set_target``, ``set_hand_points``, ``hold``, ``state``, ``drain_events`` and ``stats``
-run on the caller's thread and only take a short lock; the robot is touched only by the thread
-named ``control`` (and by ``close`` once that thread has ended).
+Threads: ``move``, ``set_hand_points``, ``hold``, ``state``, ``drain_events`` and ``stats`` run on
+the caller's thread and only take a short lock; the robot is touched only by the thread named
+``control`` (and by ``close`` once that thread has ended).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import math
 import os
 import sys
 import threading
@@ -29,19 +28,14 @@ from numpy.typing import NDArray
 
 from control.backends.base import RobotBackend, RobotSample
 from control.config import ControlConfig, SafetyConfig
-from core.errors import HardwareError
+from control.hand_zone import HandPoints, HandZone
 from control.interface import Arm, ArmState, SafetyEvent, SafetyStatus
-from control.rotations import matrix_from_rotvec, orthonormalize, rotvec_from_matrix
-from control.safety import (
-    EventLog,
-    axis_limits,
-    clamp_to_box,
-    combine_speed_factors,
-    hand_speed_cap_mps,
-    nearest_distance_m,
-    tracking_axis_limits,
-)
+from control.motion import Motion, StopReport
+from control.rotations import orthonormalize
+from control.safety import EventLog, clamp_to_box, combine_speed_factors
 from control.timing import CycleStats
+from control.trajectory import CartesianTrajectory, target_now
+from core.errors import HardwareError
 from core.geometry import rotation_angle
 from core.types import Mat4, Points
 
@@ -49,44 +43,27 @@ logger = logging.getLogger(__name__)
 
 # Below this Cartesian cap (m/s) the arm is stopped rather than crawled toward the target.
 MIN_CAP_MPS = 1e-4
-# A moving target's velocity is scaled to at most this fraction of the speed cap: the trajectory
-# needs a reserve above the target's speed to catch up, and Ruckig rejects one at the limit.
-TARGET_VELOCITY_FRACTION = 0.95
-# A target slower than this (m/s) is treated as still (point-to-point limits along the line).
-MOVING_TARGET_MPS = 1e-3
-# Nearer than this to a still target the direction of the remaining move is left as it was.
-DIRECTION_MIN_M = 0.002
-# start() waits this long for the control thread to run its first cycle.
-FIRST_CYCLE_TIMEOUT_S = 5.0
-# Retreat from the hand: the first this-many metres of the way to the setpoint are checked, and the
-# move counts as a retreat when they open the distance to the hand by at least RETREAT_MIN_GAIN of
-# their length (a move that slides along the hand gains nothing and stays capped).
-RETREAT_PROBE_M = 0.05
-RETREAT_MIN_GAIN = 0.5
-
-
-def _require_setpoint(sp: "_Setpoint | None") -> None:
-    """Narrow the type for the checker; unreachable at run time (the caller brakes without one)."""
-    if sp is None:
-        raise RuntimeError("internal error: no setpoint while not braking")
 
 
 @dataclass(frozen=True)
 class _Setpoint:
+    """A motion as the control thread keeps it: its target orthonormalised and clamped into the box."""
+
     p_m: NDArray[np.float64]
     R: NDArray[np.float64]
-    v_mps: NDArray[np.float64] | None
-    stamp_s: float
-    tracking: bool
-    near_hand_ok: bool
+    motion: Motion
     seq: int
-    free_space: bool = False
+    free_space: bool  # the motion's free_space, never for a tracking motion
 
 
 @dataclass(frozen=True)
-class _HandPoints:
-    points_base: Points
-    stamp_s: float
+class _Caps:
+    """The speed caps of one cycle: the motion's top speed, the combined factor and the caps."""
+
+    top_mps: float
+    factor: float
+    lin_mps: float
+    ang_rps: float
 
 
 class ServoArm(Arm):
@@ -123,11 +100,8 @@ class ServoArm(Arm):
         self._lock = threading.Lock()
         self._setpoint: _Setpoint | None = None
         self._seq = 0
-        self._hand: _HandPoints | None = None
-        self._app_factor = 1.0
-        # The force guard: (limit N, tare N) while armed; the change that tripped it, once it has.
-        self._guard: tuple[float, float, bool] | None = None  # limit N, tare N, trip below the limit
-        self._guard_tripped_n: float | None = None
+        self._hand: HandPoints | None = None
+        self._stopped_by: StopReport | None = None  # the present motion's stop condition that fired
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._close_lock = threading.Lock()
@@ -137,27 +111,24 @@ class ServoArm(Arm):
         self._events = EventLog(control_cfg.event_repeat_s, clock)
         self._state: ArmState | None = None
         # The servo period is known once the backend is connected (ur-rtde may read it from the
-        # controller's version), so the trajectory generator is built in start().
+        # controller's version), so start() builds the period's parts again when it differs.
         self._dt = backend.period_s
-        self._stats = CycleStats(self._dt, window=control_cfg.stats_window, overrun_factor=control_cfg.overrun_factor)
-        self._inp = ruckig.InputParameter(6)
-        self._out = ruckig.OutputParameter(6)
-        self._otg = ruckig.Ruckig(6, self._dt)
-        self._inp.max_acceleration = [lim.max_accel_mps2] * 3 + [lim.max_angular_accel_rps2] * 3
-        self._inp.max_jerk = [lim.max_jerk_mps3] * 3 + [lim.max_angular_jerk_rps3] * 3
-        self._inp.max_velocity = [self._cap_lin_mps] * 3 + [self._cap_ang_rps] * 3
-        # Commanded pose (after the envelope) and loop bookkeeping; only the control thread writes.
-        self._p_cmd = np.zeros(3)
-        self._v_cmd = np.zeros(6)  # linear (m/s) and angular (rad/s, base frame) velocity
-        self._a_cmd = np.zeros(6)
-        self._R_cmd = np.eye(3)
+        self._build_periodic_parts()
+        # Loop bookkeeping; only the control thread writes.
         self._safety = SafetyStatus.NORMAL
         self._fault = ""
         self._last_sample: RobotSample | None = None
         self._rejects = 0
         self._watchdog_seq = -1
         self._track_err_since: float | None = None
-        self._last_dir: NDArray[np.float64] | None = None
+
+    def _build_periodic_parts(self) -> None:
+        """The parts that depend on the servo period: cycle statistics, hand zone, trajectory."""
+        lim = self._ccfg.limits
+        self._stats = CycleStats(self._dt, window=self._ccfg.stats_window, overrun_factor=self._ccfg.overrun_factor)
+        self.hand_zone = HandZone(lim, self._scfg, self._dt, self._events)
+        self._traj = CartesianTrajectory(lim, self._dt, cap_env_mps=self._cap_env_mps, cap_ang_rps=self._cap_ang_rps,
+                                         cap_lin_mps=self._cap_lin_mps)
 
     # -- Arm API -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -172,8 +143,7 @@ class ServoArm(Arm):
         self.backend.connect()
         if self.backend.period_s != self._dt:
             self._dt = self.backend.period_s
-            self._otg = ruckig.Ruckig(6, self._dt)
-            self._stats = CycleStats(self._dt, window=self._ccfg.stats_window, overrun_factor=self._ccfg.overrun_factor)
+            self._build_periodic_parts()
         try:
             sample = self.backend.read()
         except HardwareError:
@@ -189,26 +159,8 @@ class ServoArm(Arm):
         self._thread.start()
         logger.info("%s: control thread running at %.0f Hz", self.backend.name, 1.0 / self._dt)
 
-    def set_target(
-        self,
-        T_base_tcp: Mat4,
-        *,
-        stamp_s: float,
-        v_base_mps: NDArray[np.float64] | None = None,
-        tracking: bool = False,
-        near_hand_ok: bool = False,
-        free_space: bool = False,
-    ) -> Mat4:
-        T = np.asarray(T_base_tcp, dtype=np.float64)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError(f"set_target needs a finite 4x4 pose, got shape {T.shape}")
-        if not math.isfinite(stamp_s):
-            raise ValueError(f"stamp_s must be finite, got {stamp_s}")
-        v: NDArray[np.float64] | None = None
-        if v_base_mps is not None:
-            v = np.asarray(v_base_mps, dtype=np.float64).reshape(3)
-            if not np.all(np.isfinite(v)):
-                raise ValueError(f"v_base_mps must be finite, got {v}")
+    def move(self, motion: Motion) -> Mat4:
+        T = motion.T_base_tcp
         # Re-orthonormalise: perception's rotations carry rounding, the trajectory must not.
         R = orthonormalize(T[:3, :3])
         p, clamped = clamp_to_box(T[:3, 3], self._box_lo, self._box_hi)
@@ -221,8 +173,8 @@ class ServoArm(Arm):
                 logger.warning("setpoint %s clamped into the workspace box to %s", np.round(T[:3, 3], 3), np.round(p, 3))
         with self._lock:
             self._seq += 1
-            self._setpoint = _Setpoint(p, R, v, float(stamp_s), tracking, near_hand_ok, self._seq,
-                                       free_space=free_space and not tracking)
+            self._setpoint = _Setpoint(p, R, motion, self._seq, free_space=motion.free_space and not motion.tracking)
+            self._stopped_by = None
         sent = np.eye(4)
         sent[:3, :3] = R
         sent[:3, 3] = p
@@ -234,50 +186,12 @@ class ServoArm(Arm):
                 self._hand = None
             else:
                 pts = np.array(points_base, dtype=np.float64).reshape(-1, 3)
-                self._hand = _HandPoints(pts[np.all(np.isfinite(pts), axis=1)], float(stamp_s))
-
-    def set_speed_factor(self, factor: float) -> float:
-        """The application's speed factor (0..1); it multiplies the envelope's own caps, so it can
-        only slow the arm. Values above 1 count as 1. Returns the factor in effect."""
-        f = combine_speed_factors(float(factor))
-        with self._lock:
-            self._app_factor = f
-        return f
+                self._hand = HandPoints(pts[np.all(np.isfinite(pts), axis=1)], float(stamp_s))
 
     def hold(self) -> None:
         with self._lock:
             self._setpoint = None
-
-    def set_force_guard(self, limit_n: float | None, tare_n: float = 0.0, *, below: bool = False) -> bool:
-        if limit_n is not None and not (math.isfinite(limit_n) and limit_n > 0 and math.isfinite(tare_n)):
-            raise ValueError(f"set_force_guard needs a positive finite limit and a finite tare, got {limit_n}, {tare_n}")
-        with self._lock:
-            self._guard = None if limit_n is None else (float(limit_n), float(tare_n), bool(below))
-            self._guard_tripped_n = None
-        return True
-
-    def _check_force_guard(self, sample: RobotSample) -> None:
-        """In the control thread, before the setpoint is read: a tripped guard stops the arm at
-        the measured pose this cycle. A deceleration within the motion limits would run on for
-        several millimetres (about 6 mm from 0.12 m/s), pressing a set-down object into the table
-        with tens of newtons; the 50 Hz state machine noticing it even later made that 30-180 N
-        (measured in the sim), enough to tip a bottle over as the fingers opened."""
-        guard = self._guard
-        force = sample.tcp_force_base_n
-        if guard is None or force is None:
-            return
-        push_n = abs(float(force[2]) - guard[1])
-        if (push_n >= guard[0]) == guard[2]:
-            return
-        with self._lock:
-            if self._guard is None:
-                return
-            self._guard = None
-            self._guard_tripped_n = push_n
-            self._setpoint = None
-        self._reset_trajectory(sample)
-        self._events.add("force_guard", f"the TCP force changed by {push_n:.1f} N (guard {guard[0]:.1f} N): the arm stops",
-                         {"push_n": push_n, "limit_n": guard[0]}, always=True)
+            self._stopped_by = None
 
     def state(self) -> ArmState:
         s = self._state
@@ -349,18 +263,8 @@ class ServoArm(Arm):
         self._events.add("fault", message, always=True)
         prev = self._state
         if prev is not None:
-            self._state = ArmState(
-                t_s=self._clock(),
-                T_base_tcp=prev.T_base_tcp,
-                T_base_cmd=prev.T_base_cmd,
-                tcp_speed_mps=0.0,
-                settled=False,
-                safety=SafetyStatus.FAULT,
-                fault=message,
-                speed_factor=0.0,
-                joints_rad=prev.joints_rad,
-                tcp_force_base_n=prev.tcp_force_base_n,
-            )
+            self._state = dataclasses.replace(prev, t_s=self._clock(), tcp_speed_mps=0.0, settled=False,
+                                              safety=SafetyStatus.FAULT, fault=message, speed_factor=0.0, stopped_by=None)
 
     def _loop(self) -> None:
         last_start: float | None = None
@@ -418,24 +322,8 @@ class ServoArm(Arm):
 
     def _reset_trajectory(self, sample: RobotSample) -> None:
         """Restart the trajectory at the measured pose, at rest."""
-        self._p_cmd = sample.T_base_tcp[:3, 3].copy()
-        self._R_cmd = sample.T_base_tcp[:3, :3].copy()
-        self._v_cmd = np.zeros(6)
-        self._a_cmd = np.zeros(6)
+        self._traj.reset(sample.T_base_tcp)
         self._track_err_since = None
-
-    @staticmethod
-    def _is_retreat(p_cmd: NDArray[np.float64], p_target: NDArray[np.float64], d_now_m: float, hand_points: Points) -> bool:
-        """Whether the way to ``p_target`` starts by opening the distance to the hand."""
-        to_go = p_target - p_cmd
-        n = float(np.linalg.norm(to_go))
-        if n < DIRECTION_MIN_M:
-            return False
-        step = to_go / n * min(n, RETREAT_PROBE_M)
-        for frac in (0.5, 1.0):  # both halves of the probe must gain distance
-            if nearest_distance_m(p_cmd + frac * step, hand_points) < d_now_m + RETREAT_MIN_GAIN * frac * float(np.linalg.norm(step)):
-                return False
-        return True
 
     def _measured_speed(self, sample: RobotSample) -> tuple[float, float]:
         prev = self._last_sample
@@ -447,213 +335,133 @@ class ServoArm(Arm):
         lin = float(np.linalg.norm(sample.T_base_tcp[:3, 3] - prev.T_base_tcp[:3, 3])) / self._dt
         return lin, ang
 
+    # -- one cycle, stage by stage ----------------------------------------------------------------
     def _cycle(self, sample: RobotSample, closing: bool) -> tuple[bool, float]:
         """One normal cycle. Returns (at rest with the trajectory finished, Ruckig time in us)."""
         now = self._clock()
-        self._check_force_guard(sample)
+        sp, hand = self._read_motion(sample)
+        caps = self._speed_caps(sp, hand, now)
+        brake = self._must_brake(sp, closing, caps, now)
+        result, ruckig_us = self._step_trajectory(sp, brake, caps, now)
+        T_cmd = self._apply_envelope()
+        self._send(T_cmd)
+        return self._publish_cycle(sample, result, caps.factor, T_cmd, now), ruckig_us
+
+    def _read_motion(self, sample: RobotSample) -> tuple[_Setpoint | None, HandPoints | None]:
+        """Stage "read state": the present motion and hand points; a motion whose stop condition
+        holds for this sample ends here, before anything moves on it."""
         with self._lock:
             sp = self._setpoint
             hand = self._hand
-            app_factor = self._app_factor
-        inp = self._inp
-        v_cmd = self._v_cmd[:3]
-        p_cmd = self._p_cmd
+        stop = sp.motion.stop if sp is not None else None
+        push_n = stop.check(sample.tcp_force_base_n) if stop is not None else None
+        if sp is None or stop is None or push_n is None:
+            return sp, hand
+        with self._lock:
+            if self._setpoint is not sp:  # a newer motion came in meanwhile: that one runs
+                return self._setpoint, self._hand
+            self._setpoint = None
+            self._stopped_by = StopReport(stop, push_n, self._clock())
+        self._on_stop_condition(sample, push_n, stop.limit_n)
+        return None, hand
 
-        # Hand zone: distance from the commanded TCP, less the way it goes before a deceleration
-        # can start (_reaction_time_s: the jerk ramp from the present acceleration plus two
-        # cycles); outside the zone the cap is the speed that can still brake to the zone's speed
-        # at its edge. The motion's own top speed (free space or toward a person) is the ceiling.
-        near_ok = sp.near_hand_ok if sp is not None else False
+    def _on_stop_condition(self, sample: RobotSample, push_n: float, limit_n: float) -> None:
+        """Hold at the measured pose this cycle. A deceleration within the motion limits would run
+        on for several millimetres (about 6 mm from 0.12 m/s), pressing a set-down object into the
+        table with tens of newtons; the 50 Hz state machine noticing it even later made that
+        30-180 N (measured in the sim), enough to tip a bottle over as the fingers opened."""
+        self._reset_trajectory(sample)
+        self._events.add("force_guard", f"the TCP force changed by {push_n:.1f} N (guard {limit_n:.1f} N): the arm stops",
+                         {"push_n": push_n, "limit_n": limit_n}, always=True)
+
+    def _speed_caps(self, sp: _Setpoint | None, hand: HandPoints | None, now: float) -> _Caps:
+        """Stage "hand zone": the motion's top speed (free space or toward a person), capped near
+        the hand, times the motion's own speed factor."""
         top_mps = self._cap_free_mps if sp is not None and sp.free_space else self._cap_lin_mps
-        hand_cap = top_mps
-        if hand is not None:
-            stale = now - hand.stamp_s > self._scfg.hand_points_max_age_s
-            d = nearest_distance_m(p_cmd, hand.points_base)
-            d_eff = d - float(np.linalg.norm(v_cmd)) * self._reaction_time_s(v_cmd, self._a_cmd[:3])
-            hand_cap = hand_speed_cap_mps(
-                d_eff,
-                max_speed_mps=top_mps,
-                slow_zone_m=self._scfg.hand_slow_zone_m,
-                slow_speed_mps=self._scfg.hand_slow_speed_mps,
-                stop_m=self._scfg.hand_stop_m,
-                near_hand_ok=near_ok,
-                near_hand_speed_mps=self._scfg.near_hand_speed_mps,
-                brake_decel_mps2=self._scfg.hand_brake_decel_mps2,
-            )
-            if sp is not None and hand_cap < self._scfg.hand_slow_speed_mps and self._is_retreat(p_cmd, sp.p_m, d, hand.points_base):
-                # Moving away from the hand is always allowed at the zone's speed: a person who
-                # steps into the arm must never pin it in place next to their hand.
-                hand_cap = min(self._scfg.hand_slow_speed_mps, top_mps)
-                self._events.add("hand_retreat", f"retreating from the hand at up to {hand_cap:.3f} m/s, {d:.3f} m from it",
-                                 {"cap_mps": hand_cap, "distance_m": d})
-            if stale:
-                # Old points say where the hand was, not where it is: it may have followed the
-                # arm. Nowhere faster than the zone's speed until the hand is seen again (the
-                # braking curve near the old points still applies).
-                hand_cap = min(hand_cap, self._scfg.hand_slow_speed_mps)
-                self._events.add(
-                    "hand_points_stale",
-                    f"hand points are {now - hand.stamp_s:.2f} s old; the arm moves at most at the hand zone's "
-                    f"speed ({self._scfg.hand_slow_speed_mps:.2f} m/s) until the hand is seen again",
-                    {"age_s": now - hand.stamp_s, "cap_mps": hand_cap},
-                )
-            elif hand_cap < top_mps:
-                self._events.add("hand_speed_cap", f"TCP speed capped to {hand_cap:.3f} m/s, {d:.3f} m from the hand", {"cap_mps": hand_cap, "distance_m": d})
-        factor = combine_speed_factors(app_factor, hand_cap / top_mps)
-        cap_lin = top_mps * factor
-        cap_ang = self._cap_ang_rps * factor
+        traj = self._traj
+        hand_cap = self.hand_zone.cap_mps(
+            hand, p_cmd=traj.p_cmd, v_cmd=traj.v_cmd[:3], a_cmd=traj.a_cmd[:3],
+            p_target=None if sp is None else sp.p_m, near_hand_ok=sp is not None and sp.motion.near_hand_ok,
+            top_mps=top_mps, now_s=now)
+        factor = combine_speed_factors(sp.motion.speed_factor if sp is not None else 1.0, hand_cap / top_mps)
+        return _Caps(top_mps, factor, top_mps * factor, self._cap_ang_rps * factor)
 
-        brake = closing or sp is None
-        if not brake and sp is not None and sp.tracking and now - sp.stamp_s > self._scfg.setpoint_max_age_s:
-            brake = True
+    def _must_brake(self, sp: _Setpoint | None, closing: bool, caps: _Caps, now: float) -> bool:
+        """Stage "watchdog": brake when closing, without a motion, on a stale tracking motion, or
+        when the hand zone leaves no speed at all."""
+        if closing or sp is None:
+            return True
+        if sp.motion.tracking and now - sp.motion.stamp_s > self._scfg.setpoint_max_age_s:
             if self._watchdog_seq != sp.seq:
                 self._watchdog_seq = sp.seq
-                age = now - sp.stamp_s
+                age = now - sp.motion.stamp_s
                 self._events.add("watchdog_stop", f"tracking setpoint is {age:.3f} s old (max {self._scfg.setpoint_max_age_s} s); decelerating to a stop", {"age_s": age}, always=True)
                 logger.warning("watchdog: setpoint %.3f s old, stopping", age)
-        if cap_lin < MIN_CAP_MPS and not brake:
-            brake = True
-            self._events.add("hand_stop", "within hand_stop_m of the hand: the arm stops", {"factor": factor})
+            return True
+        if caps.lin_mps < MIN_CAP_MPS:
+            self._events.add("hand_stop", "within hand_stop_m of the hand: the arm stops", {"factor": caps.factor})
+            return True
+        return False
 
-        # Ruckig plans in a frame that moves with the target (constant velocity v_ref from p_ref):
-        # aiming at the target's present position would always arrive where it was, not where it
-        # is, and the lag would shrink only slowly. Rotations are re-based on the commanded
-        # orientation (position 0, target = the rotation-vector error).
-        if brake:
-            p_ref, v_ref = p_cmd, np.zeros(3)
-            self._brake_input()
+    def _step_trajectory(self, sp: _Setpoint | None, brake: bool, caps: _Caps, now: float) -> tuple[ruckig.Result, float]:
+        """Stage "Ruckig step": toward the motion's target (moved on by its velocity to now), or to
+        rest; a step without a profile brakes instead, and a brake without one is a fault."""
+        traj = self._traj
+        if brake or sp is None:
+            traj.plan_brake()
         else:
-            _require_setpoint(sp)
-            p_ref, v_ref = self._target_now(sp, now)
-            rot_err = rotvec_from_matrix(sp.R @ self._R_cmd.T)
-            ang_lim = axis_limits(rot_err, cap_ang)
-            speed_ref = float(np.linalg.norm(v_ref))
-            if speed_ref < MOVING_TARGET_MPS:
-                # A still target: limits along the straight line to it, so it moves at the cap.
-                # Close to it the direction is noise; keep the last limits (scaled to the cap).
-                v_ref = np.zeros(3)
-                to_go = p_ref - p_cmd
-                if float(np.linalg.norm(to_go)) > DIRECTION_MIN_M or self._last_dir is None:
-                    self._last_dir = to_go
-                lin_lim = np.asarray(axis_limits(self._last_dir, cap_lin))
-            else:
-                self._last_dir = None
-                if speed_ref > TARGET_VELOCITY_FRACTION * cap_lin:
-                    # Faster than the arm may go: follow at the cap and fall behind, never speed up.
-                    v_ref = v_ref * (TARGET_VELOCITY_FRACTION * cap_lin / speed_ref)
-                lin_lim = np.asarray(tracking_axis_limits(v_ref, cap_lin))
-            inp.control_interface = ruckig.ControlInterface.Position
-            inp.max_velocity = [*(lin_lim - v_ref).tolist(), *ang_lim]
-            inp.min_velocity = [*(-lin_lim - v_ref).tolist(), *(-a for a in ang_lim)]
-            inp.current_position = [*(p_cmd - p_ref).tolist(), 0.0, 0.0, 0.0]
-            inp.current_velocity = [*(v_cmd - v_ref).tolist(), *self._v_cmd[3:].tolist()]
-            inp.current_acceleration = self._a_cmd.tolist()
-            inp.target_position = [0.0, 0.0, 0.0, *rot_err.tolist()]
-            inp.target_velocity = [0.0] * 6
-            inp.target_acceleration = [0.0] * 6
-
-        result, ruckig_us = self._update()
+            p_ref, v_ref = target_now(sp.p_m, sp.motion.v_base_mps, now - sp.motion.stamp_s,
+                                      self._scfg.setpoint_max_age_s, self._box_lo, self._box_hi)
+            traj.plan(p_ref, v_ref, sp.R, caps.lin_mps, caps.ang_rps)
+        result, ruckig_us = traj.update()
         if result is None:
             self._events.add("trajectory_error", "the trajectory generator found no profile; braking")
-            p_ref, v_ref = p_cmd, np.zeros(3)
-            self._brake_input()
-            result, more_us = self._update()
+            traj.plan_brake()
+            result, more_us = traj.update()
             ruckig_us += more_us
             if result is None:
                 raise HardwareError("The trajectory generator failed and the arm was stopped: restart, and report this with the run log.")
-        out = self._out
-        new_pos = out.new_position
-        p_new = p_ref + v_ref * self._dt + np.asarray(new_pos[:3])
-        vel = np.asarray(out.new_velocity)
-        vel[:3] += v_ref
-        acc = np.asarray(out.new_acceleration)
-        self._R_cmd = matrix_from_rotvec(new_pos[3:]) @ self._R_cmd
-        # Last line of defence: the target is inside the box, but a moving target can carry the
-        # profile past it. Stop the offending axes at the wall. An arm that starts outside the box
-        # may only move inward (clamping it onto the wall in one cycle would be a jump).
+        return result, ruckig_us
+
+    def _apply_envelope(self) -> Mat4:
+        """Stage "safety envelope": the last line of defence. The target is inside the box, but a
+        moving target can carry the profile past it: the offending axes stop at the wall. An arm
+        that starts outside the box may only move inward (clamping it onto the wall in one cycle
+        would be a jump). Commits the step and returns the pose to send."""
+        traj = self._traj
+        p_cmd = traj.p_cmd
+        p_new, vel, acc = traj.advance()
         p_sent, clamped = clamp_to_box(p_new, np.minimum(self._box_lo, p_cmd), np.maximum(self._box_hi, p_cmd))
         if np.any(clamped):
             vel[:3][clamped] = 0.0
             acc[:3][clamped] = 0.0
             self._events.add("command_clamp", f"commanded TCP {np.round(p_new, 3).tolist()} held at the workspace box", {"dist_m": float(np.linalg.norm(p_new - p_sent))})
-        self._p_cmd = p_sent
-        self._v_cmd = vel
-        self._a_cmd = acc
+        traj.commit(p_sent, vel, acc)
+        return traj.T_cmd()
 
-        T_cmd = np.eye(4)
-        T_cmd[:3, :3] = self._R_cmd
-        T_cmd[:3, 3] = p_sent
+    def _send(self, T_cmd: Mat4) -> None:
+        """Stage "send": one servo command; too many rejected in a row count as a lost link."""
         if self.backend.servo(T_cmd):
             self._rejects = 0
-        else:
-            self._rejects += 1
-            self._events.add("servo_rejected", "the controller rejected a servo command")
-            if self._rejects >= self._servo_reject_limit:
-                raise HardwareError(
-                    f"The robot controller rejected {self._rejects} servo commands in a row: check the pendant for a "
-                    "popup or a stopped program and that remote control is on, then restart."
-                )
+            return
+        self._rejects += 1
+        self._events.add("servo_rejected", "the controller rejected a servo command")
+        if self._rejects >= self._servo_reject_limit:
+            raise HardwareError(
+                f"The robot controller rejected {self._rejects} servo commands in a row: check the pendant for a "
+                "popup or a stopped program and that remote control is on, then restart."
+            )
 
+    def _publish_cycle(self, sample: RobotSample, result: ruckig.Result, factor: float, T_cmd: Mat4, now: float) -> bool:
+        """Stage "publish": the tracking check and the new ``ArmState``; returns whether the arm
+        is at rest with the trajectory finished."""
         speed, ang_speed = self._measured_speed(sample)
         self._check_tracking(sample, T_cmd, now)
         at_rest = speed < self._ccfg.settle_speed_mps and ang_speed < self._ccfg.settle_angular_speed_rps
         settled = result == ruckig.Result.Finished and at_rest
         self._publish(sample, speed_mps=speed, settled=settled, factor=factor, T_cmd=T_cmd)
         self._last_sample = sample
-        return settled, ruckig_us
-
-    def _reaction_time_s(self, v_mps: NDArray[np.float64], a_mps2: NDArray[np.float64]) -> float:
-        """Time (s) before a full deceleration takes hold from the commanded motion: the jerk ramp
-        from the present acceleration along the motion to full deceleration, plus two cycles (one
-        to see, one to act). From full acceleration that is 2 a / j + 2 cycles (0.18 s with the
-        defaults); an arm cruising at the zone's cap needs about half of it."""
-        lim = self._ccfg.limits
-        speed = float(np.linalg.norm(v_mps))
-        a_along = float(np.dot(a_mps2, v_mps)) / speed if speed > 1e-9 else float(np.linalg.norm(a_mps2))
-        a_along = min(max(a_along, -lim.max_accel_mps2), lim.max_accel_mps2)
-        return (lim.max_accel_mps2 + a_along) / lim.max_jerk_mps3 + 2.0 * self._dt
-
-    def _update(self) -> tuple[ruckig.Result | None, float]:
-        """One Ruckig step; None when it finds no profile. Returns the calculation time in us too.
-
-        Time synchronisation (all DoFs arrive together, a straight line) can fail numerically for
-        nearly finished states whose limits just changed; each DoF on its own always has a
-        solution, so that is the fallback for the cycle.
-        """
-        spent_us = 0.0
-        for sync in (ruckig.Synchronization.Time, ruckig.Synchronization.No):
-            self._inp.synchronization = sync
-            try:
-                result = self._otg.update(self._inp, self._out)
-            except ruckig.RuckigError as exc:
-                logger.debug("Ruckig (%s): %s", sync, exc)
-                continue
-            finally:
-                spent_us += float(self._out.calculation_duration)
-            if result in (ruckig.Result.Working, ruckig.Result.Finished):
-                return result, spent_us
-        return None, spent_us
-
-    def _brake_input(self) -> None:
-        """Ruckig input that brings the commanded motion to rest within the limits."""
-        inp = self._inp
-        inp.control_interface = ruckig.ControlInterface.Velocity
-        inp.current_position = [0.0] * 6
-        inp.current_velocity = self._v_cmd.tolist()
-        inp.current_acceleration = self._a_cmd.tolist()
-        inp.max_velocity = [self._cap_env_mps] * 3 + [self._cap_ang_rps] * 3
-        inp.min_velocity = [-self._cap_env_mps] * 3 + [-self._cap_ang_rps] * 3
-        inp.target_velocity = [0.0] * 6
-        inp.target_acceleration = [0.0] * 6
-
-    def _target_now(self, sp: _Setpoint, now: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The setpoint moved on by its velocity to now, clamped into the box (axes at a wall stop)."""
-        if sp.v_mps is None:
-            return sp.p_m, np.zeros(3)
-        age = min(max(now - sp.stamp_s, 0.0), self._scfg.setpoint_max_age_s)
-        p, clamped = clamp_to_box(sp.p_m + sp.v_mps * age, self._box_lo, self._box_hi)
-        v = np.where(clamped, 0.0, sp.v_mps)
-        return p, v
+        return settled
 
     def _check_tracking(self, sample: RobotSample, T_cmd: Mat4, now: float) -> None:
         err = float(np.linalg.norm(sample.T_base_tcp[:3, 3] - T_cmd[:3, 3]))
@@ -672,20 +480,8 @@ class ServoArm(Arm):
             self._reset_trajectory(sample)
 
     def _publish(self, sample: RobotSample, *, speed_mps: float, settled: bool, factor: float, T_cmd: Mat4 | None = None) -> None:
-        if T_cmd is None:
-            T_cmd = np.eye(4)
-            T_cmd[:3, :3] = self._R_cmd
-            T_cmd[:3, 3] = self._p_cmd
         self._state = ArmState(
-            t_s=self._clock(),
-            T_base_tcp=sample.T_base_tcp,
-            T_base_cmd=T_cmd,
-            tcp_speed_mps=speed_mps,
-            settled=settled,
-            safety=self._safety,
-            fault=self._fault,
-            speed_factor=factor,
-            joints_rad=sample.joints_rad,
-            tcp_force_base_n=sample.tcp_force_base_n,
-            force_guard_n=self._guard_tripped_n,
+            t_s=self._clock(), T_base_tcp=sample.T_base_tcp, T_base_cmd=self._traj.T_cmd() if T_cmd is None else T_cmd,
+            tcp_speed_mps=speed_mps, settled=settled, safety=self._safety, fault=self._fault, speed_factor=factor,
+            joints_rad=sample.joints_rad, tcp_force_base_n=sample.tcp_force_base_n, stopped_by=self._stopped_by,
         )

@@ -48,6 +48,19 @@ def translate_along_z(T: Mat4, distance_m: float) -> Mat4:
     return out
 
 
+def standoff_pose(T_base_grasp: NDArray[np.float64], standoff_m: float) -> NDArray[np.float64]:
+    """The standoff of a grasp: the grasp pose moved back ``standoff_m`` along its approach axis
+    (its own z axis), orientation unchanged. Takes one 4x4 pose or a stack of them (..., 4, 4).
+
+    The one rule for it, used by grasp selection, the retract, the backout before going home and
+    the scripted perception alike.
+    """
+    T = np.asarray(T_base_grasp, dtype=np.float64)
+    out = T.copy()
+    out[..., :3, 3] = T[..., :3, 3] - standoff_m * T[..., :3, 2]
+    return out
+
+
 def is_finite_pose(T: object) -> bool:
     arr = np.asarray(T)
     return arr.shape == (4, 4) and bool(np.all(np.isfinite(arr)))

@@ -14,13 +14,18 @@ from typing import Any
 
 import numpy as np
 
+from handover.fsm_table import SET_DOWN_STATES
+
 log = logging.getLogger(__name__)
 
 SCORE_KEYS = ("G", "D", "delta", "gamma", "gamma_5s", "mu")
 # The phases of a handover, robot start to release: they add up to the trial's t_s.
 HANDOVER_PHASES = ("approaching", "standoff", "grasping", "retracting", "delivering")
+# The time budget's "delivering" is the whole set-down: the carry and the set-down's own states
+# (lowering, unloading, releasing), each kept apart in a trial's phases_s.
+BUDGET_PARTS: dict[str, tuple[str, ...]] = {"delivering": tuple(s.value for s in SET_DOWN_STATES)}
 STATE_ORDER = ["idle", "waiting_for_object", "approaching", "standoff", "grasping", "retracting", "delivering",
-               "homing", "aborted", "stopped", "done"]
+               "lowering", "unloading", "releasing", "homing", "aborted", "stopped", "done"]
 
 
 def _mean(values: list[float | None]) -> float | None:
@@ -60,6 +65,11 @@ def group_rows(trials: list[dict[str, Any]], key: Any) -> list[tuple[Any, dict[s
     return rows
 
 
+def _phase_s(phases_s: dict[str, float], phase: str) -> float:
+    """The time (s) a trial spent in a phase of the budget (the sum of its states)."""
+    return float(sum(float(phases_s.get(part, 0.0)) for part in BUDGET_PARTS.get(phase, (phase,))))
+
+
 def phase_budget(trials: list[dict[str, Any]]) -> list[tuple[str, dict[str, tuple[float, float]]]]:
     """Per object (and "all"), the median and p90 (s) of each handover phase and of the whole
     handover, over the delivered trials that recorded their phases."""
@@ -73,7 +83,7 @@ def phase_budget(trials: list[dict[str, Any]]) -> list[tuple[str, dict[str, tupl
             continue
         row = {}
         for ph in (*HANDOVER_PHASES, "t_s"):
-            vals = [float(t["t_s"]) if ph == "t_s" else float(t["phases_s"].get(ph, 0.0)) for t in ts]
+            vals = [float(t["t_s"]) if ph == "t_s" else _phase_s(t["phases_s"], ph) for t in ts]
             row[ph] = (float(np.median(vals)), float(np.percentile(vals, 90)))
         out.append((name, row))
     return out

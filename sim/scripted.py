@@ -21,7 +21,7 @@ import numpy as np
 from control.backends.base import RobotBackend
 from control.config import ControlConfig, SimGripperConfig, SimRobotConfig
 from control.interface import Gripper
-from core.geometry import translate_along_z
+from core.geometry import standoff_pose
 from core.scene import TrialMetrics, TrialSetup
 from core.types import CameraCalibration, CameraFrame, HandoverTarget, Mat4, StereoFrame
 from perception.cameras.base import Camera
@@ -255,7 +255,7 @@ class ScriptedPerceiver(Perceiver):
         T_grasp = side_grasp(p)
         return HandoverTarget(
             t_s=frame.t_s, frame_index=frame.index, valid=True, T_base_grasp=T_grasp,
-            T_base_standoff=translate_along_z(T_grasp, -self.task.standoff_m), width_m=self.person.cfg.object_width_m,
+            T_base_standoff=standoff_pose(T_grasp, self.task.standoff_m), width_m=self.person.cfg.object_width_m,
             object_centroid_base=p, hand_points_base=None if self.person.attached else self.person.hand_points(p),
             quality=None, centroid_checked=True,
         )

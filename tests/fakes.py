@@ -12,7 +12,8 @@ from collections.abc import Callable
 import numpy as np
 
 from control.interface import Arm, ArmState, GripResult, Gripper, SafetyEvent, SafetyStatus
-from core.geometry import rotation_error
+from control.motion import Motion
+from core.geometry import rotation_error, standoff_pose
 from core.types import HandoverTarget, Mat4
 from scipy.spatial.transform import Rotation
 
@@ -31,7 +32,8 @@ class FakeArm(Arm):
         self.started = False
         self.closed = False
         self.holds = 0
-        self.targets: list[tuple[Mat4, bool]] = []
+        self.targets: list[tuple[Mat4, bool]] = []  # (pose, near_hand_ok) of every motion
+        self.motions: list[Motion] = []
         self.hand_points: np.ndarray | None = None
         self.log: list[str] = []
         self.speed_factors: list[float] = []
@@ -44,20 +46,18 @@ class FakeArm(Arm):
     def start(self) -> None:
         self.started = True
 
-    def set_target(self, T_base_tcp, *, stamp_s, v_base_mps=None, tracking=False, near_hand_ok=False, free_space=False):
-        if not np.all(np.isfinite(T_base_tcp)):
-            raise ValueError("non-finite pose")
+    def move(self, motion: Motion) -> Mat4:
+        """Takes the motion's target and speed factor; its stop condition is ignored (an arm
+        without stop conditions: the state machine's own check at its tick rate stops it)."""
         with self._lock:
-            self.target = np.array(T_base_tcp, dtype=float)
-            self.targets.append((self.target.copy(), near_hand_ok))
+            self.target = np.array(motion.T_base_tcp, dtype=float)
+            self.targets.append((self.target.copy(), motion.near_hand_ok))
+            self.motions.append(motion)
+            self.speed_factors.append(min(1.0, max(0.0, float(motion.speed_factor))))
         return self.target.copy()
 
     def set_hand_points(self, points_base, stamp_s):
         self.hand_points = points_base
-
-    def set_speed_factor(self, factor: float) -> float:
-        self.speed_factors.append(min(1.0, max(0.0, float(factor))))
-        return self.speed_factors[-1]
 
     def hold(self) -> None:
         with self._lock:
@@ -147,8 +147,7 @@ def side_grasp_target(p_base: np.ndarray, *, t_s: float, frame_index: int, stand
     T = np.eye(4)
     T[:3, :3] = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # z (approach) = +x
     T[:3, 3] = p_base
-    S = T.copy()
-    S[:3, 3] = p_base - standoff_m * T[:3, 2]
+    S = standoff_pose(T, standoff_m)
     hand = p_base + np.array([[0.06, 0.0, -0.03], [0.07, 0.02, 0.0]])
     if not valid:
         return HandoverTarget(t_s=t_s, frame_index=frame_index, valid=False, reason=reason or "no pair")

@@ -53,6 +53,9 @@ def test_bad_arguments_are_exit_2(args: list[str], match: str, tmp_path: Path) -
 def test_fsm_diagram() -> None:
     r = cli("fsm", "--diagram")
     assert r.returncode == 0 and r.stdout.startswith("stateDiagram-v2") and "grasping --> retracting" in r.stdout
+    # The set-down's phases are states of the table, so the diagram shows them.
+    for edge in ("delivering --> lowering", "lowering --> unloading", "unloading --> releasing", "releasing --> homing"):
+        assert edge in r.stdout
 
 
 def test_console_scripts_are_installed() -> None:

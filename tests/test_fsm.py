@@ -15,6 +15,7 @@ import pytest
 
 from core.errors import HardwareError
 from control.interface import SafetyStatus
+from control.motion import Motion, StopCondition, StopKind, StopReport
 from handover.config import HandoverConfig, TaskConfig
 from handover.fsm import STATES, HandoverTask, mermaid_diagram
 from core.geometry import pose_from_vector
@@ -84,7 +85,7 @@ async def test_success_path_visits_every_phase(tmp_path: Path) -> None:
     out, path, arm, gripper, events = await run(tmp_path, still_person)
     assert out.outcome == "delivered", out
     assert path == ["waiting_for_object", "approaching", "standoff", "grasping", "retracting", "delivering",
-                    "homing", "done"]
+                    "releasing", "homing", "done"]
     assert out.grasped and out.delivered and out.t_s is not None and out.t_s > 0
     assert gripper.commands[-2:] == ["grasp", "open"]
     # The grasp setpoints (and only they) may enter the hand zone.
@@ -262,6 +263,26 @@ def test_mermaid_diagram_lists_every_state() -> None:
         assert s in text
 
 
+def test_the_set_down_phases_are_states_of_the_table_and_the_diagram() -> None:
+    from handover.fsm import TRANSITIONS, State, Trigger
+
+    edges = {(src, t["dest"], t["trigger"]) for t in TRANSITIONS
+             for src in (t["source"] if isinstance(t["source"], list) else [t["source"]])}
+    assert ("delivering", "lowering", "descend") in edges
+    assert ("lowering", "unloading", "ease_off") in edges
+    assert {("delivering", "releasing", "release"), ("lowering", "releasing", "release"),
+            ("unloading", "releasing", "release")} <= edges
+    assert ("releasing", "homing", "delivered") in edges
+    for s in ("lowering", "unloading", "releasing"):  # a trial can still be aborted or stopped there
+        assert (s, "aborted", "abort") in edges and (s, "stopped", "safety_stop") in edges
+    text = mermaid_diagram()
+    for line in ("delivering --> lowering: descend", "lowering --> unloading: ease_off",
+                 "unloading --> releasing: release", "releasing --> homing: delivered"):
+        assert line in text
+    # The enums are the records' strings.
+    assert State.LOWERING == "lowering" and Trigger.EASE_OFF == "ease_off" and f"{State.RELEASING}" == "releasing"
+
+
 async def test_trial_time_limit_aborts(tmp_path: Path) -> None:
     def sway(t: float, i: int):  # never stable: the standoff waits for ever
         return side_grasp_target(OBJECT_P + np.array([0, 0.05 * np.sin(2 * np.pi * 2 * t), 0]), t_s=time.monotonic(),
@@ -341,29 +362,31 @@ async def test_without_a_force_reading_the_fingers_open_above_the_table(tmp_path
 
 
 class GuardedFakeArm(FakeArm):
-    """A FakeArm whose control loop has the force guard: it stops where the push crosses the limit."""
+    """A FakeArm whose control loop evaluates the motion's stop condition: it stops where the push
+    crosses the limit and reports it, as ``ServoArm`` does."""
 
     def __init__(self, *a, **kw) -> None:
         super().__init__(*a, **kw)
-        self.guard: tuple[float, float] | None = None
-        self.tripped_n: float | None = None
-        self.guard_calls: list[float | None] = []
+        self.stop: StopCondition | None = None
+        self.stopped_by: StopReport | None = None
 
-    def set_force_guard(self, limit_n, tare_n=0.0, *, below=False) -> bool:
-        self.guard_calls.append(limit_n)
-        self.guard = None if limit_n is None else (limit_n, tare_n, below)
-        self.tripped_n = None
-        return True
+    def move(self, motion: Motion):
+        self.stop, self.stopped_by = motion.stop, None
+        return super().move(motion)
+
+    def hold(self) -> None:
+        self.stop, self.stopped_by = None, None
+        super().hold()
 
     def state(self):
         st = super().state()
-        if self.guard is not None and st.tcp_force_base_n is not None:
-            push = abs(float(st.tcp_force_base_n[2]) - self.guard[1])
-            if (push >= self.guard[0]) != self.guard[2]:
-                with self._lock:
-                    self.target = self.T.copy()  # stopped within the control cycle
-                self.guard, self.tripped_n = None, push
-        return dataclasses.replace(st, force_guard_n=self.tripped_n)
+        push = self.stop.check(st.tcp_force_base_n) if self.stop is not None else None
+        if push is not None:
+            with self._lock:
+                self.target = self.T.copy()  # stopped within the control cycle
+            self.stopped_by = StopReport(self.stop, push, st.t_s)
+            self.stop = None
+        return dataclasses.replace(st, stopped_by=self.stopped_by)
 
 
 async def test_the_set_down_opens_only_after_the_control_loop_stopped_the_arm_on_the_table(tmp_path: Path) -> None:
@@ -378,8 +401,16 @@ async def test_the_set_down_opens_only_after_the_control_loop_stopped_the_arm_on
     # opens there, the foot just on the table.
     assert "eased off" in rel["where"], rel
     assert 0.065 - 0.00125 - 0.001 <= rel["z_m"] <= 0.065
-    # Armed for the set-down, disarmed once released (homing must not stop on a brush).
-    assert arm.guard_calls[0] == TaskConfig().place_contact_force_n and arm.guard_calls[-1] is None
+    # The set-down's phases are states of the machine, in the records' transitions.
+    assert path[path.index("delivering"):] == ["delivering", "lowering", "unloading", "releasing", "homing", "done"]
+    # The stop conditions ride on the set-down's motions and on nothing after the release
+    # (homing must not stop on a brush).
+    stops = [m.stop for m in arm.motions]
+    first = next(s for s in stops if s is not None)
+    assert first.kind is StopKind.FORCE_ABOVE and first.limit_n == TaskConfig().place_contact_force_n
+    last = max(i for i, stop in enumerate(stops) if stop is not None)
+    assert stops[last].kind is StopKind.FORCE_BELOW  # the last one eased off; the way home has none
+    assert arm.motions[last + 1:] and arm.motions[-1].speed_factor == 1.0
 
 
 def _targets_from(task_state: str, marks: dict[str, int]) -> Callable[[HandoverTask, FakeArm], None]:

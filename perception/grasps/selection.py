@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from core.geometry import translate_along_z
+from core.geometry import standoff_pose
 from core.types import GraspSet, Mat4
 from perception.config import GraspConfig
 from perception.geometry_utils import is_rigid
@@ -96,8 +96,8 @@ class GraspSelector:
         T_base = grasps_in_base(T_base_wrist, T_wrist)
         cost = (np.linalg.norm(T_base[:, :3, 3] - T_base_gripper[:3, 3], axis=1)
                 + c.rotation_weight_m_per_rad * rotation_angles(T_base_gripper[:3, :3], T_base[:, :3, :3]))
-        standoff_pos = T_base[:, :3, 3] - self.standoff_m * T_base[:, :3, 2]
-        in_ws = self._in_workspace(T_base[:, :3, 3]) & self._in_workspace(standoff_pos)
+        T_standoff = standoff_pose(T_base, self.standoff_m)
+        in_ws = self._in_workspace(T_base[:, :3, 3]) & self._in_workspace(T_standoff[:, :3, 3])
         if not np.any(in_ws):
             return SelectionResult(None, f"all {n} grasps (or their standoffs) lie outside the workspace box")
 
@@ -105,7 +105,7 @@ class GraspSelector:
             if not in_ws[i]:
                 return False
             return self.reachable is None or (
-                bool(self.reachable(T_base[i])) and bool(self.reachable(translate_along_z(T_base[i], -self.standoff_m))))
+                bool(self.reachable(T_base[i])) and bool(self.reachable(T_standoff[i])))
 
         best = next((int(i) for i in np.argsort(cost, kind="stable") if valid(int(i))), None)
         if best is None:
@@ -118,7 +118,7 @@ class GraspSelector:
         i = chosen % n
         choice = GraspChoice(
             index=i, flipped=chosen >= n, T_wrist_grasp=T_wrist[chosen].copy(), T_base_grasp=T_base[chosen].copy(),
-            T_base_standoff=translate_along_z(T_base[chosen], -self.standoff_m), width_m=float(grasps.widths_m[i]),
+            T_base_standoff=T_standoff[chosen].copy(), width_m=float(grasps.widths_m[i]),
             score=float(grasps.scores[i]), cost_m=float(cost[chosen]),
         )
         return SelectionResult(choice)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from control.interface import SafetyStatus
+from control.motion import Motion, StopCondition
 from control.safety import stopping_distance_m
 from control.servo import ServoArm
 from tests.control.conftest import BOX, offset, wait_until
@@ -26,7 +27,7 @@ def test_start_publishes_state_and_settles_on_a_point_target(arm_factory: ArmFac
     s0 = arm.state()
     assert s0.safety is SafetyStatus.NORMAL and s0.joints_rad is not None
     goal = offset(s0.T_base_tcp, [0.10, -0.10, 0.05])
-    sent = arm.set_target(goal, stamp_s=time.monotonic())
+    sent = arm.move(Motion(goal, stamp_s=time.monotonic()))
     assert np.allclose(sent, goal)
     assert wait_until(lambda: not arm.state().settled, 0.5)
     assert wait_until(lambda: arm.state().settled, 3.0)
@@ -44,7 +45,7 @@ def test_rotation_target_is_reached(arm_factory: ArmFactory) -> None:
     T = arm.state().T_base_tcp.copy()
     c, s = np.cos(0.6), np.sin(0.6)
     T[:3, :3] = T[:3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    arm.set_target(T, stamp_s=time.monotonic())
+    arm.move(Motion(T, stamp_s=time.monotonic()))
     assert wait_until(lambda: arm.state().settled and np.allclose(arm.state().T_base_tcp, T, atol=1e-3), 3.0)
 
 
@@ -57,7 +58,7 @@ def test_tracks_a_target_moving_at_0_3_mps_and_stays_in_the_box(arm_factory: Arm
     # Runs past the box's y limit (0.5 m) so the last part checks the wall as well.
     while (now := time.monotonic()) - t0 < 1.8:
         target = offset(T0, list(v * (now - t0)))
-        sent = arm.set_target(target, stamp_s=now, v_base_mps=v, tracking=True)
+        sent = arm.move(Motion(target, stamp_s=now, v_base_mps=v, tracking=True))
         st = arm.state()
         states.append(st)
         if 0.6 < now - t0 < 1.2:  # past the start-up transient, before the wall
@@ -76,10 +77,10 @@ def test_setpoint_outside_the_box_is_clamped_and_reported_once(arm_factory: ArmF
     arm = arm_factory()
     T = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
     T[:3, 3] = [0.9, 0.0, -0.2]
-    sent = arm.set_target(T, stamp_s=time.monotonic())
+    sent = arm.move(Motion(T, stamp_s=time.monotonic()))
     assert sent[:3, 3] == pytest.approx([BOX.max_m[0], 0.0, BOX.min_m[2]])
     for _ in range(20):
-        arm.set_target(T, stamp_s=time.monotonic())
+        arm.move(Motion(T, stamp_s=time.monotonic()))
     events = [e for e in arm.drain_events() if e.kind == "workspace_clamp"]
     assert len(events) == 1
     assert events[0].data["x"] == pytest.approx(0.9)
@@ -92,7 +93,7 @@ def test_stale_tracking_setpoint_stops_within_the_stopping_distance(arm_factory:
     v = np.array([0.0, 0.3, 0.0])
     t0 = time.monotonic()
     while (now := time.monotonic()) - t0 < 0.8:
-        last = arm.set_target(offset(T0, list(v * (now - t0))), stamp_s=now, v_base_mps=v, tracking=True)
+        last = arm.move(Motion(offset(T0, list(v * (now - t0))), stamp_s=now, v_base_mps=v, tracking=True))
         last_stamp = now
         time.sleep(1 / 30)
     # No fresh setpoint from here on: the watchdog must bring the arm to rest.
@@ -107,7 +108,7 @@ def test_stale_tracking_setpoint_stops_within_the_stopping_distance(arm_factory:
     assert len(watchdog) == 1
     # A fresh setpoint resumes motion.
     goal = offset(arm.state().T_base_tcp, [0.0, -0.05, 0.0])
-    arm.set_target(goal, stamp_s=time.monotonic(), tracking=True)
+    arm.move(Motion(goal, stamp_s=time.monotonic(), tracking=True))
     assert wait_until(lambda: np.linalg.norm(arm.state().T_base_tcp[:3, 3] - goal[:3, 3]) < 1e-3, 1.0)
 
 
@@ -120,7 +121,7 @@ def _approach_hand(arm: ServoArm, *, hand_dy_m: float, near_hand_ok: bool, durat
     t0 = time.monotonic()
     log = []
     while time.monotonic() - t0 < duration_s:
-        arm.set_target(goal, stamp_s=time.monotonic(), near_hand_ok=near_hand_ok)
+        arm.move(Motion(goal, stamp_s=time.monotonic(), near_hand_ok=near_hand_ok))
         st = arm.state()
         log.append((float(np.linalg.norm(st.T_base_tcp[:3, 3] - hand)), st.tcp_speed_mps, st.speed_factor))
         time.sleep(0.005)
@@ -159,7 +160,7 @@ def test_inside_hand_stop_the_arm_may_still_retreat(arm_factory: ArmFactory) -> 
     hand = T0[:3, 3] + np.array([0.0, 0.02, 0.0])  # a hand steps to 2 cm of the TCP
     arm.set_hand_points(hand[None, :], time.monotonic())
     # A setpoint beyond the hand: the arm stays where it is.
-    arm.set_target(offset(T0, [0.0, 0.10, 0.0]), stamp_s=time.monotonic())
+    arm.move(Motion(offset(T0, [0.0, 0.10, 0.0]), stamp_s=time.monotonic()))
     time.sleep(0.3)
     assert np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T0[:3, 3]) < 1e-6
     # A setpoint away from the hand: the arm backs off, no faster than the zone's speed.
@@ -167,7 +168,7 @@ def test_inside_hand_stop_the_arm_may_still_retreat(arm_factory: ArmFactory) -> 
     speeds = []
     t0 = time.monotonic()
     while time.monotonic() - t0 < 1.5:
-        arm.set_target(away, stamp_s=time.monotonic())
+        arm.move(Motion(away, stamp_s=time.monotonic()))
         speeds.append(arm.state().tcp_speed_mps)
         time.sleep(0.005)
     d = float(np.linalg.norm(arm.state().T_base_tcp[:3, 3] - hand))
@@ -186,12 +187,12 @@ def test_near_hand_ok_lets_the_grasp_pose_creep_in(arm_factory: ArmFactory) -> N
 
 
 def test_speed_factor_only_slows(arm_factory: ArmFactory) -> None:
+    """The speed factor is the motion's own: above 1 it counts as 1, below it slows that motion."""
     arm = arm_factory()
-    assert arm.set_speed_factor(3.0) == 1.0
     T0 = arm.state().T_base_tcp.copy()
 
-    def peak_speed(goal: np.ndarray) -> float:
-        arm.set_target(goal, stamp_s=time.monotonic())
+    def peak_speed(goal: np.ndarray, factor: float) -> float:
+        arm.move(Motion(goal, stamp_s=time.monotonic(), speed_factor=factor))
         peak = 0.0
         t0 = time.monotonic()
         while time.monotonic() - t0 < 1.5:
@@ -199,10 +200,9 @@ def test_speed_factor_only_slows(arm_factory: ArmFactory) -> None:
             time.sleep(0.004)
         return peak
 
-    fast = peak_speed(offset(T0, [0.0, 0.3, 0.0]))
+    fast = peak_speed(offset(T0, [0.0, 0.3, 0.0]), 3.0)
     assert 0.5 < fast <= 0.6 * 1.02
-    assert arm.set_speed_factor(0.25) == 0.25
-    slow = peak_speed(T0)
+    slow = peak_speed(T0, 0.25)
     assert slow <= 0.15 * 1.02 and slow > 0.1
     assert arm.state().speed_factor == pytest.approx(0.25)
 
@@ -210,7 +210,7 @@ def test_speed_factor_only_slows(arm_factory: ArmFactory) -> None:
 def test_hold_decelerates_and_stays(arm_factory: ArmFactory) -> None:
     arm = arm_factory()
     T0 = arm.state().T_base_tcp.copy()
-    arm.set_target(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic())
+    arm.move(Motion(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic()))
     assert wait_until(lambda: arm.state().tcp_speed_mps > 0.4, 1.0)
     arm.hold()
     assert wait_until(lambda: arm.state().settled, 1.0)
@@ -222,7 +222,7 @@ def test_hold_decelerates_and_stays(arm_factory: ArmFactory) -> None:
 def test_protective_stop_is_reported_and_clears_to_hold(arm_factory: ArmFactory) -> None:
     arm = arm_factory()
     T0 = arm.state().T_base_tcp.copy()
-    arm.set_target(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic())
+    arm.move(Motion(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic()))
     assert wait_until(lambda: arm.state().tcp_speed_mps > 0.2, 1.0)
     arm.backend.trigger_safety(SafetyStatus.PROTECTIVE_STOP)  # type: ignore[attr-defined]
     assert wait_until(lambda: arm.state().safety is SafetyStatus.PROTECTIVE_STOP, 0.5)
@@ -257,7 +257,7 @@ def test_lost_connection_faults_and_stops_the_thread(arm_factory: ArmFactory) ->
 def test_close_stops_the_arm_and_is_idempotent(arm_factory: ArmFactory) -> None:
     arm = arm_factory()
     T0 = arm.state().T_base_tcp.copy()
-    arm.set_target(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic())
+    arm.move(Motion(offset(T0, [0.0, 0.3, 0.0]), stamp_s=time.monotonic()))
     assert wait_until(lambda: arm.state().tcp_speed_mps > 0.4, 1.0)
     t0 = time.monotonic()
     arm.close()
@@ -278,9 +278,9 @@ def test_non_finite_setpoint_is_rejected(arm_factory: ArmFactory) -> None:
     T = arm.state().T_base_tcp.copy()
     T[0, 3] = np.nan
     with pytest.raises(ValueError, match="finite"):
-        arm.set_target(T, stamp_s=time.monotonic())
+        arm.move(Motion(T, stamp_s=time.monotonic()))
     with pytest.raises(ValueError):
-        arm.set_target(np.eye(3), stamp_s=time.monotonic())
+        arm.move(Motion(np.eye(3), stamp_s=time.monotonic()))
 
 
 def test_ur5e_sim_defaults_to_500_hz() -> None:
@@ -304,7 +304,7 @@ def test_stale_hand_points_slow_the_arm_to_the_zone_speed(arm_factory: ArmFactor
         while time.monotonic() - t0 < 1.5:
             stamp = time.monotonic() if fresh else t0 - 1.0
             arm.set_hand_points(far[None, :], stamp)
-            arm.set_target(goal, stamp_s=time.monotonic())
+            arm.move(Motion(goal, stamp_s=time.monotonic()))
             peak = max(peak, arm.state().tcp_speed_mps)
             time.sleep(0.004)
         return peak
@@ -343,31 +343,30 @@ def test_the_force_guard_stops_the_arm_within_a_cycle_of_the_table_pushing_back(
     try:
         T0 = arm.state().T_base_tcp.copy()
         backend.table_z_m = float(T0[2, 3]) - 0.01  # 1 cm below the TCP
-        assert arm.set_force_guard(5.0, 0.0)
-        arm.set_speed_factor(0.2)  # 0.12 m/s, the set-down's descent
-        arm.set_target(offset(T0, [0.0, 0.0, -0.05]), stamp_s=time.monotonic())
-        assert wait_until(lambda: arm.state().force_guard_n is not None, 3.0)
+        # 0.12 m/s, the set-down's descent
+        arm.move(Motion(offset(T0, [0.0, 0.0, -0.05]), stamp_s=time.monotonic(), speed_factor=0.2,
+                        stop=StopCondition.force_above(5.0, 0.0)))
+        assert wait_until(lambda: arm.state().stopped_by is not None, 3.0)
         assert wait_until(lambda: arm.state().tcp_speed_mps < 1e-3, 1.0)
         time.sleep(0.1)
         st = arm.state()
         pressed_m = backend.table_z_m - float(st.T_base_tcp[2, 3])
-        assert st.force_guard_n is not None and 5.0 <= st.force_guard_n < 25.0
+        assert st.stopped_by is not None and 5.0 <= st.stopped_by.push_n < 25.0
         assert pressed_m < 0.002, f"the arm ran {pressed_m * 1000:.1f} mm into the table"
         assert "force_guard" in {e.kind for e in arm.drain_events()}
         # Easing off: a guard that trips once the push falls below 2.5 N stops the way up while
         # the foot still rests on the table (not lifted off it).
-        assert arm.set_force_guard(2.5, 0.0, below=True)
-        arm.set_speed_factor(0.05)
-        arm.set_target(offset(st.T_base_tcp, [0.0, 0.0, 0.01]), stamp_s=time.monotonic())
-        assert wait_until(lambda: arm.state().force_guard_n is not None, 3.0)
+        arm.move(Motion(offset(st.T_base_tcp, [0.0, 0.0, 0.01]), stamp_s=time.monotonic(), speed_factor=0.05,
+                        stop=StopCondition.force_below(2.5, 0.0)))
+        assert wait_until(lambda: arm.state().stopped_by is not None, 3.0)
         assert wait_until(lambda: arm.state().tcp_speed_mps < 1e-3, 1.0)
         time.sleep(0.1)
         st = arm.state()
         left_m = backend.table_z_m - float(st.T_base_tcp[2, 3])
         assert 0.0 <= left_m < 2.5 / stiffness_n_per_m + 0.0005, f"{left_m * 1000:.2f} mm into the table"
-        # Disarmed, the report clears; a new move is accepted again.
-        arm.set_force_guard(None)
-        assert wait_until(lambda: arm.state().force_guard_n is None, 0.5)
+        # The report lasts until the next motion or hold.
+        arm.hold()
+        assert wait_until(lambda: arm.state().stopped_by is None, 0.5)
     finally:
         arm.close()
 
@@ -378,7 +377,7 @@ def test_free_space_speed_only_far_from_the_hand_and_the_arm_stops_short_of_hand
     arm = arm_factory()  # the defaults: zone 0.12 m, 0.25 m/s at its edge, stop at 0.02 m, 1 m/s top
     T_start = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
     T_start[:3, 3] = [0.15, 0.45, 0.30]
-    arm.set_target(T_start, stamp_s=time.monotonic(), free_space=True)
+    arm.move(Motion(T_start, stamp_s=time.monotonic(), free_space=True))
     assert wait_until(lambda: arm.state().settled and np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T_start[:3, 3]) < 1e-3, 4.0)
     direction = np.array([0.5, -0.8, 0.0]) / np.linalg.norm([0.5, -0.8, 0.0])
     hand = T_start[:3, 3] + 0.92 * direction
@@ -387,7 +386,7 @@ def test_free_space_speed_only_far_from_the_hand_and_the_arm_stops_short_of_hand
     log = []
     t0 = time.monotonic()
     while time.monotonic() - t0 < 3.0:
-        arm.set_target(goal, stamp_s=time.monotonic(), free_space=True)
+        arm.move(Motion(goal, stamp_s=time.monotonic(), free_space=True))
         arm.set_hand_points(hand[None, :], time.monotonic())
         st = arm.state()
         log.append((float(np.linalg.norm(st.T_base_tcp[:3, 3] - hand)), st.tcp_speed_mps))
@@ -406,11 +405,11 @@ def test_free_space_motion_from_its_top_speed_brakes_for_a_hand_at_the_braking_d
     arm = arm_factory()
     T_start = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
     T_start[:3, 3] = [0.15, 0.45, 0.30]
-    arm.set_target(T_start, stamp_s=time.monotonic(), free_space=True)
+    arm.move(Motion(T_start, stamp_s=time.monotonic(), free_space=True))
     assert wait_until(lambda: arm.state().settled and np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T_start[:3, 3]) < 1e-3, 4.0)
     direction = np.array([0.5, -0.8, 0.0]) / np.linalg.norm([0.5, -0.8, 0.0])
     goal = offset(T_start, list(0.90 * direction))
-    arm.set_target(goal, stamp_s=time.monotonic(), free_space=True)
+    arm.move(Motion(goal, stamp_s=time.monotonic(), free_space=True))
     assert wait_until(lambda: arm.state().tcp_speed_mps > 0.95, 2.0)
     p = arm.state().T_base_tcp[:3, 3]
     # The curve allows 1 m/s from zone + (1 - 0.25^2) / (2 * 1 m/s^2) = 0.59 m; the reaction
@@ -420,7 +419,7 @@ def test_free_space_motion_from_its_top_speed_brakes_for_a_hand_at_the_braking_d
     t0 = time.monotonic()
     while time.monotonic() - t0 < 2.0:
         arm.set_hand_points(hand[None, :], time.monotonic())
-        arm.set_target(goal, stamp_s=time.monotonic(), free_space=True)
+        arm.move(Motion(goal, stamp_s=time.monotonic(), free_space=True))
         dist.append(float(np.linalg.norm(arm.state().T_base_tcp[:3, 3] - hand)))
         time.sleep(0.004)
     assert min(dist) >= 0.02 - 1e-4
@@ -433,7 +432,7 @@ def test_the_reaction_allowance_follows_the_present_acceleration(arm_factory: Ar
     lim = arm._ccfg.limits
     a, j, dt = lim.max_accel_mps2, lim.max_jerk_mps3, arm._dt
     v = np.array([0.1, 0.0, 0.0])
-    assert arm._reaction_time_s(v, np.array([a, 0.0, 0.0])) == pytest.approx(2 * a / j + 2 * dt)  # speeding up
-    assert arm._reaction_time_s(v, np.zeros(3)) == pytest.approx(a / j + 2 * dt)  # cruising at the cap
-    assert arm._reaction_time_s(v, np.array([-a, 0.0, 0.0])) == pytest.approx(2 * dt)  # braking already
-    assert arm._reaction_time_s(v, np.array([0.0, a, 0.0])) == pytest.approx(a / j + 2 * dt)  # sideways: none along
+    assert arm.hand_zone.reaction_time_s(v, np.array([a, 0.0, 0.0])) == pytest.approx(2 * a / j + 2 * dt)  # speeding up
+    assert arm.hand_zone.reaction_time_s(v, np.zeros(3)) == pytest.approx(a / j + 2 * dt)  # cruising at the cap
+    assert arm.hand_zone.reaction_time_s(v, np.array([-a, 0.0, 0.0])) == pytest.approx(2 * dt)  # braking already
+    assert arm.hand_zone.reaction_time_s(v, np.array([0.0, a, 0.0])) == pytest.approx(a / j + 2 * dt)  # sideways: none along

@@ -15,6 +15,7 @@ from control.backends.ur_rtde import URRtdeBackend
 from core.errors import HardwareError
 from control.factory import make_arm
 from control.interface import SafetyStatus
+from control.motion import Motion
 from control.servo import ServoArm
 from tests.control.conftest import BOX, wait_until
 from tests.control.fake_rtde import FakeControl, FakeReceive, FakeRobot
@@ -130,7 +131,7 @@ def test_servoing_kicks_the_watchdog_and_tracks() -> None:
     try:
         T = arm.state().T_base_tcp.copy()
         T[1, 3] += 0.05
-        arm.set_target(T, stamp_s=time.monotonic())
+        arm.move(Motion(T, stamp_s=time.monotonic()))
         assert wait_until(lambda: abs(arm.state().T_base_tcp[1, 3] - T[1, 3]) < 1e-4, 2.0)
         assert robot.kicks > 10
         assert all(len(p) == 6 for p in robot.servo_poses)

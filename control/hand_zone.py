@@ -1,0 +1,124 @@
+"""The hand zone of the control thread: the TCP speed cap that follows from the hand's distance.
+
+Pure computation on the control thread's own values (no lock, no robot): ``HandZone.cap_mps`` is
+called once per cycle by ``control.servo.ServoArm`` with the commanded motion and the newest hand
+points, and reports what it did through the arm's ``EventLog``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control.config import MotionLimits, SafetyConfig
+from control.safety import EventLog, hand_speed_cap_mps, nearest_distance_m
+from core.types import Points
+
+# Nearer than this to a still target the direction of the remaining move is left as it was.
+DIRECTION_MIN_M = 0.002
+# Retreat from the hand: the first this-many metres of the way to the setpoint are checked, and the
+# move counts as a retreat when they open the distance to the hand by at least RETREAT_MIN_GAIN of
+# their length (a move that slides along the hand gains nothing and stays capped).
+RETREAT_PROBE_M = 0.05
+RETREAT_MIN_GAIN = 0.5
+
+
+@dataclass(frozen=True)
+class HandPoints:
+    """The newest hand points (base frame) and the time they were seen."""
+
+    points_base: Points
+    stamp_s: float
+
+
+def is_retreat(p_cmd: NDArray[np.float64], p_target: NDArray[np.float64], d_now_m: float, hand_points: Points) -> bool:
+    """Whether the way to ``p_target`` starts by opening the distance to the hand."""
+    to_go = p_target - p_cmd
+    n = float(np.linalg.norm(to_go))
+    if n < DIRECTION_MIN_M:
+        return False
+    step = to_go / n * min(n, RETREAT_PROBE_M)
+    for frac in (0.5, 1.0):  # both halves of the probe must gain distance
+        if nearest_distance_m(p_cmd + frac * step, hand_points) < d_now_m + RETREAT_MIN_GAIN * frac * float(np.linalg.norm(step)):
+            return False
+    return True
+
+
+class HandZone:
+    """The speed cap near a hand, for one arm (its limits, its safety section, its cycle)."""
+
+    def __init__(self, limits: MotionLimits, safety_cfg: SafetyConfig, dt_s: float, events: EventLog) -> None:
+        self._lim = limits
+        self._scfg = safety_cfg
+        self.dt_s = dt_s
+        self._events = events
+
+    def reaction_time_s(self, v_mps: NDArray[np.float64], a_mps2: NDArray[np.float64]) -> float:
+        """Time (s) before a full deceleration takes hold from the commanded motion: the jerk ramp
+        from the present acceleration along the motion to full deceleration, plus two cycles (one
+        to see, one to act). From full acceleration that is 2 a / j + 2 cycles (0.18 s with the
+        defaults); an arm cruising at the zone's cap needs about half of it."""
+        lim = self._lim
+        speed = float(np.linalg.norm(v_mps))
+        a_along = float(np.dot(a_mps2, v_mps)) / speed if speed > 1e-9 else float(np.linalg.norm(a_mps2))
+        a_along = min(max(a_along, -lim.max_accel_mps2), lim.max_accel_mps2)
+        return (lim.max_accel_mps2 + a_along) / lim.max_jerk_mps3 + 2.0 * self.dt_s
+
+    def cap_mps(
+        self,
+        hand: HandPoints | None,
+        *,
+        p_cmd: NDArray[np.float64],
+        v_cmd: NDArray[np.float64],
+        a_cmd: NDArray[np.float64],
+        p_target: NDArray[np.float64] | None,
+        near_hand_ok: bool,
+        top_mps: float,
+        now_s: float,
+    ) -> float:
+        """The TCP speed cap (m/s, at most ``top_mps``) for the commanded motion at ``p_cmd``.
+
+        Distance from the commanded TCP, less the way it goes before a deceleration can start
+        (``reaction_time_s``); outside the zone the cap is the speed that can still brake to the
+        zone's speed at its edge. The motion's own top speed is the ceiling. ``p_target`` is the
+        motion's target (None while braking): a move away from the hand keeps the zone's speed.
+        """
+        if hand is None:
+            return top_mps
+        scfg = self._scfg
+        d = nearest_distance_m(p_cmd, hand.points_base)
+        d_eff = d - float(np.linalg.norm(v_cmd)) * self.reaction_time_s(v_cmd, a_cmd)
+        cap = hand_speed_cap_mps(
+            d_eff,
+            max_speed_mps=top_mps,
+            slow_zone_m=scfg.hand_slow_zone_m,
+            slow_speed_mps=scfg.hand_slow_speed_mps,
+            stop_m=scfg.hand_stop_m,
+            near_hand_ok=near_hand_ok,
+            near_hand_speed_mps=scfg.near_hand_speed_mps,
+            brake_decel_mps2=scfg.hand_brake_decel_mps2,
+        )
+        if p_target is not None and cap < scfg.hand_slow_speed_mps and is_retreat(p_cmd, p_target, d, hand.points_base):
+            # Moving away from the hand is always allowed at the zone's speed: a person who
+            # steps into the arm must never pin it in place next to their hand.
+            cap = min(scfg.hand_slow_speed_mps, top_mps)
+            self._events.add("hand_retreat", f"retreating from the hand at up to {cap:.3f} m/s, {d:.3f} m from it",
+                             {"cap_mps": cap, "distance_m": d})
+        age_s = now_s - hand.stamp_s
+        if age_s > scfg.hand_points_max_age_s:
+            # Old points say where the hand was, not where it is: it may have followed the
+            # arm. Nowhere faster than the zone's speed until the hand is seen again (the
+            # braking curve near the old points still applies).
+            cap = min(cap, scfg.hand_slow_speed_mps)
+            self._events.add(
+                "hand_points_stale",
+                f"hand points are {age_s:.2f} s old; the arm moves at most at the hand zone's "
+                f"speed ({scfg.hand_slow_speed_mps:.2f} m/s) until the hand is seen again",
+                {"age_s": age_s, "cap_mps": cap},
+            )
+        elif cap < top_mps:
+            self._events.add("hand_speed_cap", f"TCP speed capped to {cap:.3f} m/s, {d:.3f} m from the hand",
+                             {"cap_mps": cap, "distance_m": d})
+        return cap
