@@ -59,6 +59,7 @@ MIN_BACKOUT_M = 0.005
 ARM_SAMPLE_PERIOD_S = 0.1
 
 
+@dataclass
 class TrialOutcome:
     """What one trial ended as, for the run records."""
 

@@ -11,14 +11,10 @@ own attributes (its config, clock, records, the ``targets`` slot and the arm).
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 
 from core.types import HandoverTarget
 from handover.fsm_table import TRACKING_STATES, Trigger
-
-log = logging.getLogger(__name__)
 
 # Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
 SPEED_SMOOTHING = 0.6

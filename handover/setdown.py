@@ -15,7 +15,6 @@ set-down states' entry callbacks and ``step()`` handlers, and use the task's own
 from __future__ import annotations
 
 import dataclasses
-import logging
 from typing import Any
 
 import numpy as np
@@ -23,8 +22,6 @@ import numpy as np
 from control.interface import ArmState
 from control.motion import StopCondition
 from handover.fsm_table import State, Trigger
-
-log = logging.getLogger(__name__)
 
 # Object points this close to a hand point are ambiguous for the set-down height (one voxel).
 HAND_OVERLAP_M = 0.011
