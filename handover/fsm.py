@@ -125,15 +125,10 @@ class HandoverTask(PerceptionRules, SetDownSteps):
         self.outcome = TrialOutcome()
         self._trial_start_s = now
         self._state_since_s = now
-        self._last_valid_s = now  # the 10 s rule counts from the trial start
-        self._last_seq = -1
-        self._hold_since_s: float | None = None
+        self._reset_perception_rules(now)
         self._stable_since_s: float | None = None
         self._speed_mps: float = float("inf")
         self._last_grasp_pos: tuple[float, Any] | None = None
-        self._min_object_range_m = float("inf")
-        self._max_object_z_m = -float("inf")
-        self._object_gone = ""  # why the object counts as withdrawn or dropped, once it does
         self._grip_future: asyncio.Future[GripResult] | None = None
         self._grip_kind = ""
         self._approach_start_s: float | None = None

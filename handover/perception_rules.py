@@ -23,6 +23,16 @@ SPEED_SMOOTHING = 0.6
 class PerceptionRules:
     """Reading the newest perception result under the freshness and withdrawal rules."""
 
+    def _reset_perception_rules(self, now: float) -> None:
+        """The rules' state for a new trial (called by the task's ``_reset``)."""
+        self._last_valid_s = now  # the 10 s rule counts from the trial start
+        self._last_seq = -1
+        self._hold_since_s: float | None = None
+        self._min_object_range_m = float("inf")
+        self._max_object_z_m = -float("inf")
+        self._object_gone = ""  # why the object counts as withdrawn or dropped, once it does
+        self._last_invalid_reason = ""  # the newest invalid result's reason, for the 10 s rule's message
+
     def _read_target(self, now: float) -> tuple[HandoverTarget | None, bool]:
         """(newest target if fresh else None, whether a fresh result exists at all)."""
         item = self.targets.get()
@@ -36,6 +46,8 @@ class PerceptionRules:
                                grasp_m=None if tgt.T_base_grasp is None else tgt.T_base_grasp[:3, 3])
             if tgt.valid:
                 self._last_valid_s = item.t_s
+            else:
+                self._last_invalid_reason = tgt.reason
             if tgt.T_base_grasp is not None:
                 self._update_speed(tgt)
             if self.state in TRACKING_STATES:
@@ -115,5 +127,9 @@ class PerceptionRules:
         problem = self._problem()
         if problem:
             return problem
+        # The perception results may have had a pair and failed later (no grasp clear of the hand,
+        # every grasp outside the workspace box): say what the last one said.
+        last = self._last_invalid_reason
+        seen = f" (the last result: {last})" if last and not last.startswith("no hand-object pair") else ""
         return (f"no hand-object pair in every view with a valid triangulation for "
-                f"{self.cfg.no_object_timeout_s:.0f} s")
+                f"{self.cfg.no_object_timeout_s:.0f} s{seen}")

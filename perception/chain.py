@@ -185,7 +185,7 @@ class ChainPerceiver(Perceiver):
             self.stats.plans += 1
         grasps = self._grasps
         if grasps is None or len(grasps) == 0:
-            return self._invalid(frame, why or f"no grasp clear of the hand ({grasps.reason if grasps else 'not planned'})",
+            return self._invalid(frame, why or f"no grasp clear of the hand ({grasps.reason if grasps is not None else 'not planned'})",
                                  obs)
         # The grasps live in the wrist frame of the kept reconstruction; anchor them on the latest wrist.
         sel = self.selector.select(grasps, obs.T_base_wrist, T_base_tcp)

@@ -197,6 +197,17 @@ async def test_an_object_pulled_out_of_the_workspace_counts_as_withdrawn(tmp_pat
     assert path[-3:] == ["aborted", "homing", "done"]
 
 
+async def test_the_10_s_rule_says_what_the_last_result_said(tmp_path: Path) -> None:
+    # A pair in every view but no grasp (a reconstruction the planner finds nothing on): the rule's
+    # abort names it instead of claiming there was no pair.
+    def script(t: float, i: int):
+        return HandoverTarget(t_s=time.monotonic(), frame_index=i, valid=False, object_centroid_base=OBJECT_P,
+                              centroid_checked=True, reason="no grasp clear of the hand (all 40 rejected by the hand)")
+    out, _, _, _, _ = await run(tmp_path, script)
+    assert out.outcome == "aborted" and "no hand-object pair" in out.failure
+    assert "the last result: no grasp clear of the hand" in out.failure, out.failure
+
+
 async def test_a_centroid_that_failed_the_check_never_counts_as_withdrawn(tmp_path: Path) -> None:
     # A pair that failed the triangulation check says nothing about where the object is.
     def script(t: float, i: int):
