@@ -144,12 +144,13 @@ perception:
     reset_after_failures: 10     # forget the kept reconstruction after this many failures (count)
     occlusion_aware: true        # an object (hand) voxel needs its own mask in one view only (bool)
     min_points: 10               # fewer points: no reconstruction (count)
+    background: false            # reconstruct on a thread of its own; targets keep the camera rate (bool; stereoho: true)
     depth_min_m: 0.1             # depth baseline and carving: nearest depth used (m)
     depth_max_m: 3.0             # depth baseline and carving: farthest depth used (m)
     depth_carving: true          # visual hull: carve free space in front of depth hits on hand/object (bool)
     depth_carve_margin_m: 0.011  # ... this far in front of the reading (m; more: thicker hull, less: noise erodes it)
     # type depth has the keys above but occlusion_aware and the depth_carv* ones; type stereoho has
-    # cube_m, voxel_m, keep_quality, reset_after_failures and min_points, plus:
+    # cube_m, voxel_m, keep_quality, reset_after_failures, min_points and background, plus:
     # weights: ''                  # StereoHO checkpoint (path)
     # device: cpu                  # cpu | cuda
     # stereoho:                    # type stereoho; the checkpoint carries its own sizes and must agree

@@ -7,7 +7,7 @@ import pytest
 from pydantic import ValidationError
 
 from control.kinematics import fk
-from core.geometry import translate_along_z
+from core.geometry import standoff_pose
 from sim.config import OBJECT_NAMES, SimConfig
 from sim.objects import GRIPPER_STROKE_M, OBJECTS
 from sim.scripted import side_grasp
@@ -64,7 +64,7 @@ def test_handover_locations_reachable_from_the_robot_side(loc):
         for dz in (-0.05, 0.0, 0.05):  # grasps above and below the centre
             T = side_grasp(np.asarray(p) + [0, 0, dz])
             ik_home_branch(T)
-            ik_home_branch(translate_along_z(T, -0.15))  # the standoff
+            ik_home_branch(standoff_pose(T, 0.15))  # the standoff
 
 
 def test_fill_adds_content_mass():
@@ -100,7 +100,7 @@ def test_withdrawing_person_pulls_back_when_the_gripper_comes_close():
     w = make_world(style="withdraw")
     arrive(w)
     c0 = w.truth().object_centre_base
-    w.set_arm_joints(ik_home_branch(translate_along_z(grasp_pose(w), -0.15)))
+    w.set_arm_joints(ik_home_branch(standoff_pose(grasp_pose(w), 0.15)))
     w.step(600)
     assert w.person.t_withdraw is not None
     c1 = w.truth().object_centre_base
