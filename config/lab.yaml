@@ -144,7 +144,7 @@ perception:
     reset_after_failures: 10     # forget the kept reconstruction after this many failures (count)
     occlusion_aware: true        # an object (hand) voxel needs its own mask in one view only (bool)
     min_points: 10               # fewer points: no reconstruction (count)
-    background: false            # reconstruct on a thread of its own; targets keep the camera rate (bool; stereoho: true)
+    background: true             # reconstruct on a thread of its own; targets keep the camera rate (bool)
     depth_min_m: 0.1             # depth baseline and carving: nearest depth used (m)
     depth_max_m: 3.0             # depth baseline and carving: farthest depth used (m)
     depth_carving: true          # visual hull: carve free space in front of depth hits on hand/object (bool)

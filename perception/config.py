@@ -317,8 +317,10 @@ class _ReconstructionCommon(Section):
     # frame is handed over whenever that thread is idle and the others skip the reconstruction,
     # but every frame still re-anchors the kept grasps on its own wrist pose, so targets keep the
     # camera's rate and age whatever one reconstruction costs. For a backend slower than the frame
-    # interval on the machine it runs on; False reconstructs every valid frame in line.
-    background: bool = False
+    # interval on the machine it runs on (StereoHO on a CPU; the visual hull on a loaded 2-core
+    # machine, where in line the targets were 0.23-0.31 s old at p50 against 0.16 s with it, and
+    # task.target_max_age_s is 0.3 s). False reconstructs every valid frame in line.
+    background: bool = True
 
     @model_validator(mode="after")
     def _sizes(self) -> "_ReconstructionCommon":
@@ -374,9 +376,6 @@ class StereoHOReconstructionConfig(_ReconstructionCommon):
     type: Literal["stereoho"] = "stereoho"
     weights: str = ""  # StereoHO checkpoint path
     device: Literal["cpu", "cuda"] = "cpu"
-    # On a CPU one reconstruction takes ~150-200 ms, longer than the frame interval: in line, every
-    # target would be older than task.target_max_age_s when it arrived. With a GPU (~25 ms) set false.
-    background: bool = True
     # Model sizes and inference settings.
     stereoho: StereoHOConfig = StereoHOConfig()
 

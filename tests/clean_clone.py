@@ -1,10 +1,11 @@
-"""The clean-clone ``make demo`` check, started in the background when the session starts.
+"""The clean-clone ``make demo`` check, its install started in the background when the session starts.
 
 Installing a fresh ``.venv`` takes about two minutes of mostly one core (unpacking torch and
-mediapipe); run in line it was the suite's longest test by far. ``tests/conftest.py`` starts it
-as soon as collection has finished and moves its test to the end of the run, which then waits
-for it and checks what it printed: the same clone, the same ``make demo``, the same assertions,
-with the rest of the suite running beside the install.
+mediapipe); run in line it was the suite's longest test by far. ``tests/conftest.py`` starts the
+clone and ``make .venv/.installed`` (``make demo``'s prerequisite) as soon as collection has
+finished and moves the test to the end of the run, which waits for the install and then runs
+``make demo`` itself in the clone: the same clone, the same Makefile, the same assertions, with
+the rest of the suite running beside the install.
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ class DemoRun:
             raise
         return self.proc.returncode, out, err
 
+    def demo(self, timeout_s: float = 300.0) -> subprocess.CompletedProcess[str]:
+        """``make demo`` in the clone once the install is done (blocks; the install is not redone)."""
+        return subprocess.run(["make", "demo"], cwd=self.clone, capture_output=True, text=True, timeout=timeout_s)
+
     def cleanup(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()
@@ -53,10 +58,11 @@ class DemoRun:
 def start() -> DemoRun:
     """Clone the committed tree into a fresh temporary folder and run ``make demo`` there; returns at once."""
     workdir = Path(tempfile.mkdtemp(prefix="handover-clean-clone-"))
-    # At the lowest CPU priority: the install takes only what the suite leaves idle, so the
-    # real-time tests beside it keep their cores (its own demo trial may then abort; the test
-    # accepts either outcome, as it always has).
-    script = f'git clone -q "{ROOT}" clone && cd clone && exec nice -n 19 make demo'
+    # Only the install (`make demo`'s prerequisite, the same recipe) runs in the background, at
+    # the lowest CPU priority, so the real-time tests beside it keep their cores; the demo's own
+    # simulated handover runs in line at the end (``demo``), where it competes with no real-time
+    # test (a MuJoCo trial beside the suite's MuJoCo tests made both abort on stale perception).
+    script = f'git clone -q "{ROOT}" clone && cd clone && exec nice -n 19 make .venv/.installed'
     proc = subprocess.Popen(["bash", "-c", script], cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     return DemoRun(workdir, proc)

@@ -39,8 +39,10 @@ def test_chain_gives_a_grasp_that_follows_the_wrist() -> None:
     scene = make_scene()
     obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
     observer = ReplayObserver(obs)
-    # Keep a reconstruction only when one beats it, so the second frame re-uses the first.
-    cfg = HandoverConfig.model_validate({"perception": {"reconstruction": {"keep_quality": 100.0}, **TOP}})
+    # Keep a reconstruction only when one beats it, so the second frame re-uses the first. In line,
+    # so the first frame's reconstruction is this frame's.
+    cfg = HandoverConfig.model_validate({"perception": {"reconstruction": {"keep_quality": 100.0, "background": False},
+                                                        **TOP}})
     chain = ChainPerceiver.from_config(cfg, observer)
     tcp = gripper_facing(scene.T_base_wrist[:3, 3])
     tgt = chain.process(scene.frame, tcp)
@@ -73,7 +75,8 @@ def test_invalid_observation_gives_an_invalid_target_with_a_reason() -> None:
 def test_a_new_reconstruction_without_grasps_keeps_the_old_grasps_clear_of_its_hand() -> None:
     scene = make_scene()
     obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
-    chain = ChainPerceiver.from_config(HandoverConfig.model_validate({"perception": TOP}), ReplayObserver(obs))
+    inline = {"perception": {"reconstruction": {"background": False}, **TOP}}  # each frame's own reconstruction
+    chain = ChainPerceiver.from_config(HandoverConfig.model_validate(inline), ReplayObserver(obs))
     tcp = gripper_facing(scene.T_base_wrist[:3, 3])
     first = chain.process(scene.frame, tcp)
     assert first.valid and len(chain._grasps) > 0

@@ -29,9 +29,12 @@ def test_make_demo_on_a_clean_clone(clean_clone_demo: DemoRun) -> None:
     if not can_run():
         pytest.skip("not a git checkout")
     # `make test` itself is what runs this test, so the clone runs `make demo` (which builds the same
-    # environment) and the test target's recipe is checked to exist. The clone and `make demo` were
-    # started when collection finished (tests/clean_clone.py); this waits for them.
+    # environment) and the test target's recipe is checked to exist. The clone and the install were
+    # started when collection finished (tests/clean_clone.py); this waits for them, then runs the demo.
     rc, stdout, stderr = clean_clone_demo.finish()
+    assert rc == 0, "the clean clone's install failed: " + stderr[-3000:]
+    r = clean_clone_demo.demo()
+    rc, stdout, stderr = r.returncode, r.stdout, r.stderr
     # The install and the run must work; whether this one simulated handover is delivered is the
     # benchmark's question (a failed trial exits 1, which make reports as 2), so either is accepted
     # here as long as the outcome, the scores and the run folder were printed.
