@@ -19,6 +19,13 @@ from numpy.typing import NDArray
 from core.types import Mat4
 
 
+def vertical_push_n(tcp_force_base_n: NDArray[np.float64] | None, tare_n: float) -> float | None:
+    """How far (N) the vertical TCP force has moved from ``tare_n``; None without a reading. The
+    size of the change, not its sign: controllers differ on whether they report the force on the
+    tool or the force the tool exerts."""
+    return abs(float(tcp_force_base_n[2]) - tare_n) if tcp_force_base_n is not None else None
+
+
 class StopKind(enum.Enum):
     """What a stop condition watches: the change of the vertical TCP force (N) from a tare reading."""
 
@@ -58,9 +65,9 @@ class StopCondition:
     def check(self, tcp_force_base_n: NDArray[np.float64] | None) -> float | None:
         """The push (N) when the condition holds for this force reading, else None (also without
         a reading: an arm that measures no force never stops on one)."""
-        if tcp_force_base_n is None:
+        push_n = vertical_push_n(tcp_force_base_n, self.tare_n)
+        if push_n is None:
             return None
-        push_n = abs(float(tcp_force_base_n[2]) - self.tare_n)
         reached = push_n >= self.limit_n
         return push_n if reached == (self.kind is StopKind.FORCE_ABOVE) else None
 

@@ -70,39 +70,36 @@ def _camera_checks(cfg: HandoverConfig) -> list[Check]:
 def _camera_read_checks(cfg: HandoverConfig) -> list[Check]:
     """A simulated or recorded cell's cameras, built by the factories a run uses (with the
     simulated world, for cameras.type sim or scripted): every view opens and delivers a frame."""
-    from core.errors import HardwareError
+    from core.errors import HardwareError, NotAvailableError
     from handover.cell import opened_world
-    from core.errors import NotAvailableError
     from perception.cameras.factory import make_cameras
 
     rows: list[Check] = []
     cams = []
     try:
         with opened_world(cfg) as world:
-            cams = make_cameras(cfg.cameras, world=world)
-            for cam in cams:
-                cam.open()
-            for cam in cams:
-                t0 = time.monotonic()
-                frame = cam.read(cfg.cameras.frame_timeout_s)
-                h, w = frame.image.shape[:2]
-                rows.append(Check(f"camera {cam.name}", True, f"{cfg.cameras.type} camera delivers {w}x{h} frames "
-                                  f"(the first in {time.monotonic() - t0:.1f} s)"))
-            if world is not None and cfg.cameras.type == "sim":
-                t_end = time.monotonic() + WORLD_CHECK_S  # past the start-up, for a steady real-time factor
-                while time.monotonic() < t_end:
-                    for cam in cams:
-                        cam.read(cfg.cameras.frame_timeout_s)
-                rows.append(_world_check(cfg, world.stats()))
-            for cam in cams:
-                cam.close()
+            try:
+                cams = make_cameras(cfg.cameras, world=world)
+                for cam in cams:
+                    cam.open()
+                for cam in cams:
+                    t0 = time.monotonic()
+                    frame = cam.read(cfg.cameras.frame_timeout_s)
+                    h, w = frame.image.shape[:2]
+                    rows.append(Check(f"camera {cam.name}", True, f"{cfg.cameras.type} camera delivers {w}x{h} "
+                                      f"frames (the first in {time.monotonic() - t0:.1f} s)"))
+                if world is not None and cfg.cameras.type == "sim":
+                    t_end = time.monotonic() + WORLD_CHECK_S  # past the start-up, for a steady real-time factor
+                    while time.monotonic() < t_end:
+                        for cam in cams:
+                            cam.read(cfg.cameras.frame_timeout_s)
+                    rows.append(_world_check(cfg, world.stats()))
+            finally:
+                for cam in cams:
+                    cam.close()
     except (InputError, NotAvailableError, HardwareError, TimeoutError) as exc:
-        for cam in cams:
-            cam.close()
         rows.append(Check("cameras", False, f"cameras.type {cfg.cameras.type}: {exc}"))
     except Exception as exc:  # a world that cannot be built (a broken MuJoCo or GL install)
-        for cam in cams:
-            cam.close()
         rows.append(Check("cameras", False, f"cameras.type {cfg.cameras.type}: the cameras failed "
                                             f"({exc.__class__.__name__}: {exc})"))
     return rows

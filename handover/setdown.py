@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from control.interface import ArmState
-from control.motion import StopCondition
+from control.motion import StopCondition, vertical_push_n
 from handover.fsm_table import State, Trigger
 
 # Object points this close to a hand point are ambiguous for the set-down height (one voxel).
@@ -218,7 +218,5 @@ class SetDownSteps:
 
     def _table_push_n(self, arm: ArmState) -> float | None:
         """How far (N) the vertical TCP force has moved from the set-down's reference reading;
-        None when the robot measures no force. The size of the change, not its sign: controllers
-        differ on whether they report the force on the tool or the force the tool exerts."""
-        force = arm.tcp_force_base_n
-        return abs(float(force[2]) - self._place_tare_n) if force is not None else None
+        None when the robot measures no force (the stop conditions' own measure)."""
+        return vertical_push_n(arm.tcp_force_base_n, self._place_tare_n)

@@ -1,5 +1,5 @@
-"""Suite-wide hygiene: every test leaves the root logger as it found it; the clean-clone check
-runs in the background (``tests/clean_clone.py``).
+"""Suite-wide hygiene: every test leaves the root logger as it found it; the clean-clone check's
+install runs in the background (``tests/clean_clone.py``).
 
 The CLI's entry points install a console handler on ``sys.stderr``, which under pytest is the
 test's capture file; pytest closes it when the test ends, and every later log record (from the
@@ -20,7 +20,7 @@ _DEMO_KEY = pytest.StashKey[clean_clone.DemoRun]()
 
 
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
-    # The clean-clone `make demo` runs in the background from the start (tests/clean_clone.py);
+    # The clean clone's install runs in the background from the start (tests/clean_clone.py);
     # its test goes last, so it waits as little as possible.
     items.sort(key=lambda item: item.nodeid == clean_clone.NODE_ID)
 
@@ -39,7 +39,7 @@ def pytest_unconfigure(config: pytest.Config) -> None:
 
 @pytest.fixture
 def clean_clone_demo(request: pytest.FixtureRequest) -> clean_clone.DemoRun:
-    """The background clean-clone ``make demo`` (started now if the session did not start it)."""
+    """The clean clone with its install running in the background (started now if the session did not)."""
     demo = request.config.stash.get(_DEMO_KEY, None)
     if demo is None:
         demo = request.config.stash[_DEMO_KEY] = clean_clone.start()

@@ -29,20 +29,12 @@ class BackgroundReconstruction:
         self._reconstruct = reconstruct
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="reconstruction")
         self._future: concurrent.futures.Future[ReconstructionResult] | None = None
-        self.offered = 0
-        self.started = 0
-
-    @property
-    def busy(self) -> bool:
-        return self._future is not None and not self._future.done()
 
     def offer(self, frame: StereoFrame, obs: Observation) -> bool:
         """Start reconstructing this frame if the thread is idle and no result waits; True if it started."""
-        self.offered += 1
         if self._future is not None:
             return False
         self._future = self._pool.submit(self._reconstruct, frame, obs)
-        self.started += 1
         return True
 
     def take(self) -> ReconstructionResult | None:
@@ -56,12 +48,6 @@ class BackgroundReconstruction:
     def reset(self) -> None:
         """Forget the result of a reconstruction in flight (a new handover starts); does not wait for it."""
         if self._future is not None:
-            self._future.cancel()
             # A running one cannot be cancelled: it finishes in the background and is never taken.
-            self._future.add_done_callback(lambda f: None)
+            self._future.cancel()
             self._future = None
-
-    def close(self) -> None:
-        """Stop the thread; blocks until a running reconstruction ends."""
-        self.reset()
-        self._pool.shutdown(wait=True, cancel_futures=True)
