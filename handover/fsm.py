@@ -127,8 +127,6 @@ class HandoverTask(PerceptionRules, SetDownSteps):
         self._state_since_s = now
         self._reset_perception_rules(now)
         self._stable_since_s: float | None = None
-        self._speed_mps: float = float("inf")
-        self._last_grasp_pos: tuple[float, Any] | None = None
         self._grip_future: asyncio.Future[GripResult] | None = None
         self._grip_kind = ""
         self._approach_start_s: float | None = None

@@ -11,13 +11,31 @@ own attributes (its config, clock, records, the ``targets`` slot and the arm).
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from core.types import HandoverTarget
 from handover.fsm_table import TRACKING_STATES, Trigger
 
-# Smoothing of the target speed estimate used for the "stable" rule (0 = no smoothing).
-SPEED_SMOOTHING = 0.6
+# The target speed of the "stable" rule is the length of the grasp pose's path over this last
+# stretch (s) divided by its time. The exponential average it replaces lagged a person's stop by
+# 0.2-0.3 s at the cameras' 10 Hz, and the rule's timer then counted stable_time_s on top of that
+# lag: the arm waited at the standoff for a hand that had stopped long before (issue 16). A path
+# length, not a fitted line: a hand swaying to and fro has a line of slope zero through it.
+SPEED_WINDOW_S = 0.25
+
+
+def path_speed_mps(samples: deque[tuple[float, np.ndarray]]) -> float:
+    """The mean speed (m/s) along the path through ``(t_s, p_m)`` samples; inf with fewer than
+    two samples or no time between them (a first sighting is not yet known to be still)."""
+    if len(samples) < 2:
+        return float("inf")
+    span_s = samples[-1][0] - samples[0][0]
+    if span_s <= 0.0:
+        return float("inf")
+    p = np.array([s[1] for s in samples])
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() / span_s)
 
 
 class PerceptionRules:
@@ -32,6 +50,8 @@ class PerceptionRules:
         self._max_object_z_m = -float("inf")
         self._object_gone = ""  # why the object counts as withdrawn or dropped, once it does
         self._last_invalid_reason = ""  # the newest invalid result's reason, for the 10 s rule's message
+        self._speed_mps = float("inf")  # the target speed of the "stable" rule (path_speed_mps)
+        self._grasp_samples: deque[tuple[float, np.ndarray]] = deque()
 
     def _read_target(self, now: float) -> tuple[HandoverTarget | None, bool]:
         """(newest target if fresh else None, whether a fresh result exists at all)."""
@@ -59,21 +79,19 @@ class PerceptionRules:
         return (tgt if tgt.T_base_grasp is not None and tgt.T_base_standoff is not None else None), True
 
     def _update_speed(self, tgt: HandoverTarget) -> None:
+        """The target speed of the "stable" rule from this result's grasp pose (or its own velocity)."""
         if tgt.T_base_grasp is None:
             return
-        p = tgt.T_base_grasp[:3, 3].copy()
         if tgt.v_base_mps is not None:
-            speed = float(np.linalg.norm(tgt.v_base_mps))
-        elif self._last_grasp_pos is not None and tgt.t_s > self._last_grasp_pos[0]:
-            t0, p0 = self._last_grasp_pos
-            speed = float(np.linalg.norm(p - p0) / (tgt.t_s - t0))
-        else:
-            speed = float("inf")
-        self._last_grasp_pos = (tgt.t_s, p)
-        if np.isfinite(self._speed_mps) and np.isfinite(speed):
-            self._speed_mps = SPEED_SMOOTHING * self._speed_mps + (1 - SPEED_SMOOTHING) * speed
-        else:
-            self._speed_mps = speed
+            self._speed_mps = float(np.linalg.norm(tgt.v_base_mps))
+            return
+        samples = self._grasp_samples
+        if samples and tgt.t_s <= samples[-1][0]:
+            return  # the same frame again (or an older one): nothing new about the motion
+        samples.append((tgt.t_s, tgt.T_base_grasp[:3, 3].copy()))
+        while samples[0][0] < tgt.t_s - SPEED_WINDOW_S:
+            samples.popleft()
+        self._speed_mps = path_speed_mps(samples)
 
     async def _tracked_target(self, now: float) -> HandoverTarget | None:
         """The target to act on in a tracking state, or None after holding/aborting as the rules say."""

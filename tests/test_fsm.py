@@ -267,6 +267,39 @@ async def test_standoff_waits_for_a_stable_target(tmp_path: Path) -> None:
     assert t_grasp - t_start > 0.9
 
 
+def test_the_stable_rule_sees_a_stop_within_its_window_and_never_a_sway_as_still() -> None:
+    """At the cameras' 10 Hz: a hand that stops reads still within SPEED_WINDOW_S (the average it
+    replaced lagged 0.2-0.3 s, and the standoff's timer counted the lag again), a 2 Hz sway never
+    does (a line fitted through it would), and a still hand's noise stays below the rule."""
+    from collections import deque
+
+    from handover.perception_rules import SPEED_WINDOW_S, path_speed_mps
+
+    stable_mps = TaskConfig().stable_speed_mps
+    rng = np.random.default_rng(0)
+
+    def speeds(pos) -> list[tuple[float, float]]:
+        window: deque = deque()
+        out = []
+        for k in range(40):
+            t = 0.1 * k
+            window.append((t, pos(t)))
+            while window[0][0] < t - SPEED_WINDOW_S:
+                window.popleft()
+            out.append((t, path_speed_mps(window)))
+        return out
+
+    stop_s = 2.0
+    moving = speeds(lambda t: np.array([0.35 * min(t, stop_s), 0.0, 0.0]) + rng.normal(0, 0.002, 3))
+    assert all(v > stable_mps for t, v in moving if 0.1 <= t <= stop_s)
+    first_still = min(t for t, v in moving if t > stop_s and v <= stable_mps)
+    assert first_still <= stop_s + SPEED_WINDOW_S + 1e-9
+    assert all(v <= stable_mps for t, v in moving if t >= first_still)
+    sway = speeds(lambda t: np.array([0.0, 0.05 * np.sin(2 * np.pi * 2.0 * t + 0.3), 0.0]))
+    assert all(v > stable_mps for t, v in sway[1:])
+    assert path_speed_mps(deque([(0.0, np.zeros(3))])) == float("inf")  # a first sighting is not still
+
+
 def test_mermaid_diagram_lists_every_state() -> None:
     text = mermaid_diagram()
     assert text.startswith("stateDiagram-v2")
