@@ -180,7 +180,7 @@ perception:
     finger_width_m: 0.022        # finger pad width (m)
     palm_width_m: 0.04           # palm width across the fingers' travel (m)
     clearance_half_x_m: 0.055    # hand-clearance box half size along the closing axis (m)
-    clearance_half_y_m: 0.015    # ... half size across the fingers (m)
+    clearance_half_y_m: 0.021    # ... half size across the fingers (m): the 22 mm pads and 10 mm either side
     clearance_z_min_m: -0.15     # ... from this far behind the fingertips along the approach (m)
     clearance_z_max_m: 0.02      # ... to this far ahead of the fingertips (m)
     require_hand_points: true    # no hand points: plan nothing (bool)

@@ -194,9 +194,16 @@ class ServoArm(Arm):
             self._stopped_by = None
 
     def state(self) -> ArmState:
+        """The newest cycle's state. Its ``stopped_by`` is the present motion's: a move or hold
+        since that cycle clears it (the snapshot said the motion before had stopped, and the
+        set-down took the press of the descent for the end of the easing off that had just begun)."""
         s = self._state
         if s is None:
             raise RuntimeError("ServoArm.state() called before start()")
+        if s.stopped_by is not None:
+            with self._lock:
+                if self._stopped_by is None:
+                    return dataclasses.replace(s, stopped_by=None)
         return s
 
     def drain_events(self) -> list[SafetyEvent]:

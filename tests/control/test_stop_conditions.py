@@ -126,12 +126,16 @@ def test_a_new_motion_or_a_hold_clears_the_report() -> None:
         assert wait_until(lambda: arm.state().stopped_by is not None, 3.0)
         up = dataclasses.replace(motion, T_base_tcp=T_START, stop=None)
         arm.move(up)
-        assert wait_until(lambda: arm.state().stopped_by is None, 0.1)
+        # At once, not a cycle later: the state machine reads the state right after its move, and
+        # the last cycle's snapshot saying "stopped" ended the set-down's easing off before it began.
+        assert arm.state().stopped_by is None
         assert wait_until(lambda: arm.state().settled and np.allclose(arm.state().T_base_tcp[:3, 3], T_START[:3, 3], atol=1e-3), 3.0)
         arm.move(motion)
         assert wait_until(lambda: arm.state().stopped_by is not None, 3.0)
         arm.hold()
-        assert wait_until(lambda: arm.state().stopped_by is None, 0.1)
+        assert arm.state().stopped_by is None
+        assert wait_until(lambda: arm.state().speed_factor >= 0.0, 0.1)  # the next cycle runs on
+        assert arm.state().stopped_by is None
     finally:
         arm.close()
 
