@@ -29,8 +29,6 @@ HAND_OVERLAP_M = 0.011
 PLACE_OVER_SPOT_M = 0.02
 # Within this (m, horizontally) of it the control loop's stop condition is armed for the carry's end.
 PLACE_GUARD_RADIUS_M = 0.05
-# The guarded descent takes over from the carry this close (m) to the pose above.
-DESCEND_FROM_M = 0.003
 # After the control loop's stop condition stopped the arm, the fingers open once it is this slow (m/s).
 GUARD_STILL_MPS = 0.005
 GUARD_SETTLE_S = 0.5
@@ -154,16 +152,13 @@ class SetDownSteps:
                 self._place_above_z_m = float(T_above[2, 3])
                 await self._release(arm, f"on the table before the pose above ({push_n:.1f} N)")
                 return
-        # Without the guarded descent the fingers open at the pose above, at rest. With it the
-        # descent starts there without waiting for the arm to settle, but only once the carry has
-        # all but arrived: begun 2 cm early (reach_pos_tol_m), its straight-down line took over
-        # from a carry still moving sideways at 0.2-0.3 m/s, and Ruckig, synchronising the axes,
-        # slowed the whole descent to 0.03 m/s while the sideways speed was braked away.
+        # With the guarded descent the pose above is a waypoint (the descent takes over within
+        # reach_pos_tol_m of it, without settling); without it the fingers open there, at rest.
+        # Tried: taking over only within 3 mm. A time-optimal carry still moves at about 0.12 m/s
+        # there, mostly sideways, so the straight-down descent braked it all the same, and the
+        # carry and descent together took 0.05-0.13 s longer per object (seed 2, 72 trials).
         if not await self._arrived(now, arm, settle=not guarded):
             return
-        if guarded and T_above is not None and not arm.settled and \
-                not self._near(arm.T_base_tcp, T_above, DESCEND_FROM_M, self.cfg.reach_rot_tol_rad):
-            return  # (an arm that settles short of it, within reach_pos_tol_m, descends from there)
         if not guarded or arm.tcp_force_base_n is None or T_above is None:
             await self._release(arm, "above the table")  # no force reading: open at the pose above
             return
