@@ -171,3 +171,41 @@ def test_a_motion_is_an_immutable_value() -> None:
             Motion(T_START, **{"stamp_s": 1.0, **kw})
     with pytest.raises(ValueError, match="finite 4x4"):
         Motion(np.eye(3), stamp_s=1.0)
+
+
+def test_a_carry_passes_into_its_descent_at_the_descent_speed() -> None:
+    """Motion.then: a carry 15 cm sideways and 5 cm down to a pose 1.5 cm above a table passes
+    that pose already going down at the descent's 0.12 m/s, and the descent goes on from there in
+    the same cycle to the table's push (its own stop condition). A carry that stopped at the pose
+    (or a hand-over that never came) would show a commanded speed near zero on the way down."""
+    descent_mps = 0.2 * ControlConfig().limits.max_speed_mps
+    T_above = offset(T_START, [0.0, -0.15, -0.05])
+    z_above = float(T_above[2, 3])
+    robot = TableRobot(T_START, table_z_m=z_above - 0.015)
+    arm = ServoArm(robot, ControlConfig(), SafetyConfig(workspace=BOX))
+    descent = Motion(offset(T_above, [0.0, 0.0, -0.04]), stamp_s=time.monotonic(), speed_factor=0.2,
+                     stop=StopCondition.force_above(5.0, 0.0))
+    arm.start()
+    try:
+        arm.move(Motion(T_above, stamp_s=time.monotonic(), free_space=True, then=descent))
+        assert wait_until(lambda: arm.state().stopped_by is not None, 3.0), "the descent never met the table"
+        report = arm.state().stopped_by
+    finally:
+        arm.close()
+    assert report is not None and report.condition == descent.stop
+    sent = [T[:3, 3].copy() for kind, T in robot.log if kind == "servo"]
+    v = [float(np.linalg.norm(b - a)) * 125.0 for a, b in zip(sent, sent[1:])]
+    # From 1 cm above the pose above down to the table's push: never slower than 0.8 x 0.12 m/s.
+    below = [(p, s) for p, s in zip(sent[1:], v) if float(p[2]) < z_above + 0.01 and s > 1e-6]
+    assert below and min(s for _, s in below) >= 0.8 * descent_mps
+    # Below the pose above: straight down over the spot, at no more than the descent's speed.
+    past = [(p, s) for p, s in below if float(p[2]) < z_above - 0.002]
+    assert past and all(np.linalg.norm(p[:2] - T_above[:2, 3]) < 1e-3 and s <= 1.02 * descent_mps for p, s in past)
+
+
+def test_a_tracking_motion_cannot_pass_into_another() -> None:
+    nxt = Motion(T_START, stamp_s=0.0)
+    with pytest.raises(ValueError, match="tracking"):
+        Motion(T_START, stamp_s=0.0, tracking=True, then=nxt)
+    with pytest.raises(ValueError, match="tracking"):
+        Motion(T_START, stamp_s=0.0, then=Motion(T_START, stamp_s=0.0, tracking=True))
