@@ -33,7 +33,6 @@ task:
   place_contact_force_n: 5.0     # guarded set-down: open when the table pushes back by this (N; 0: open above). A CB3's TCP force estimate is noisy: 10-15 N there
   place_search_m: 0.04           # how far below the reconstructed foot's table contact the set-down may search for the table (m)
   place_speed_factor: 0.2        # the set-down descent and the first backout_slow_m of backing out, as a fraction of control.limits.max_speed_mps
-  place_blend: true              # the carry passes through the pose above into the descent at its speed (false: the descent starts from a braking carry)
   backout_slow_m: 0.05           # after letting go, the first this far back along the approach axis is slow (m; the pads' length)
   table_z_m: 0.0                 # table top height in the base frame (m)
   home_pose: [0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092]   # where the arm waits and returns to (UR pose vector)

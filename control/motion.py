@@ -92,14 +92,9 @@ class Motion:
     cap. ``free_space`` (away from people: the carry, the way home; never a tracking motion) may run
     at ``control.limits.free_space_speed_mps``. ``speed_factor`` (0..1, above 1 counts as 1)
     multiplies the envelope's caps, so it can only slow the arm; it belongs to this motion alone.
-    ``stop`` ends the motion early (see ``StopCondition``). ``then``: the motion that follows
-    without a stop (the set-down's carry into its descent): this one passes through its pose
-    already moving along ``then``'s line at ``then``'s top speed, and the control thread starts
-    ``then`` in the cycle this one ends. Starting a descent from a carry still braking its sideways
-    speed dipped to 0.01-0.03 m/s before it reached its own 0.12 m/s (jerk-limited).
+    ``stop`` ends the motion early (see ``StopCondition``).
 
-    Raises ``ValueError`` for a non-finite pose, stamp, velocity or speed factor, and for a
-    tracking motion with a ``then`` (or a tracking ``then``).
+    Raises ``ValueError`` for a non-finite pose, stamp, velocity or speed factor.
     """
 
     T_base_tcp: Mat4
@@ -110,11 +105,8 @@ class Motion:
     free_space: bool = False
     speed_factor: float = 1.0
     stop: StopCondition | None = None
-    then: Motion | None = None
 
     def __post_init__(self) -> None:
-        if self.then is not None and (self.tracking or self.then.tracking):
-            raise ValueError("a tracking motion cannot pass into another (nor can a motion pass into a tracking one)")
         T = np.array(self.T_base_tcp, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"a motion needs a finite 4x4 pose, got shape {T.shape}")

@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import ruckig
@@ -30,10 +31,10 @@ from control.config import ControlConfig, SafetyConfig
 from control.hand_zone import HandPoints, HandZone
 from control.interface import Arm, ArmState, SafetyEvent, SafetyStatus
 from control.motion import Motion, StopReport
+from control.rotations import orthonormalize
 from control.safety import EventLog, clamp_to_box, combine_speed_factors
 from control.timing import CycleStats
-from control.setpoint import Caps, Setpoint, clamped_target
-from control.trajectory import CartesianTrajectory, target_now, velocity_toward
+from control.trajectory import CartesianTrajectory, target_now
 from core.errors import HardwareError
 from core.geometry import rotation_angle
 from core.types import Mat4, Points
@@ -42,8 +43,27 @@ logger = logging.getLogger(__name__)
 
 # Below this Cartesian cap (m/s) the arm is stopped rather than crawled toward the target.
 MIN_CAP_MPS = 1e-4
-# A motion with a ``then`` hands over this close (m) to its pose (a cycle at 0.12 m/s is 1 mm).
-PASS_THROUGH_M = 0.002
+
+
+@dataclass(frozen=True)
+class _Setpoint:
+    """A motion as the control thread keeps it: its target orthonormalised and clamped into the box."""
+
+    p_m: NDArray[np.float64]
+    R: NDArray[np.float64]
+    motion: Motion
+    seq: int
+    free_space: bool  # the motion's free_space, never for a tracking motion
+
+
+@dataclass(frozen=True)
+class _Caps:
+    """The speed caps of one cycle: the motion's top speed, the combined factor and the caps."""
+
+    top_mps: float
+    factor: float
+    lin_mps: float
+    ang_rps: float
 
 
 class ServoArm(Arm):
@@ -78,7 +98,7 @@ class ServoArm(Arm):
         self._box_hi = np.asarray(safety_cfg.workspace.max_m, dtype=np.float64)
 
         self._lock = threading.Lock()
-        self._setpoint: Setpoint | None = None
+        self._setpoint: _Setpoint | None = None
         self._seq = 0
         self._hand: HandPoints | None = None
         self._stopped_by: StopReport | None = None  # the present motion's stop condition that fired
@@ -140,42 +160,25 @@ class ServoArm(Arm):
         logger.info("%s: control thread running at %.0f Hz", self.backend.name, 1.0 / self._dt)
 
     def move(self, motion: Motion) -> Mat4:
-        p, R = clamped_target(motion, self._box_lo, self._box_hi, self._events)
+        T = motion.T_base_tcp
+        # Re-orthonormalise: perception's rotations carry rounding, the trajectory must not.
+        R = orthonormalize(T[:3, :3])
+        p, clamped = clamp_to_box(T[:3, 3], self._box_lo, self._box_hi)
+        if np.any(clamped):
+            if self._events.add(
+                "workspace_clamp",
+                f"setpoint {np.round(T[:3, 3], 3).tolist()} outside the workspace box, clamped to {np.round(p, 3).tolist()}",
+                {"x": float(T[0, 3]), "y": float(T[1, 3]), "z": float(T[2, 3]), "dist_m": float(np.linalg.norm(T[:3, 3] - p))},
+            ):
+                logger.warning("setpoint %s clamped into the workspace box to %s", np.round(T[:3, 3], 3), np.round(p, 3))
         with self._lock:
-            self._install(motion, p, R)
+            self._seq += 1
+            self._setpoint = _Setpoint(p, R, motion, self._seq, free_space=motion.free_space and not motion.tracking)
+            self._stopped_by = None
         sent = np.eye(4)
         sent[:3, :3] = R
         sent[:3, 3] = p
         return sent
-
-    def _install(self, motion: Motion, p: NDArray[np.float64], R: NDArray[np.float64]) -> None:
-        """Make ``motion`` the present one (call with the lock held)."""
-        self._seq += 1
-        self._setpoint = Setpoint(p, R, motion, self._seq, free_space=motion.free_space and not motion.tracking)
-        self._stopped_by = None
-
-    def _pass_into_next(self, sp: Setpoint | None) -> Setpoint | None:
-        """Stage "next motion": a motion with a ``then`` whose command has reached its pose (within
-        PASS_THROUGH_M) hands over to ``then`` in this cycle, which plans on from the velocity it
-        passed the pose with. (Ruckig replanning every cycle toward a pose to pass through at
-        speed circles round it; it reports no end.)"""
-        if sp is None or sp.motion.then is None or float(np.linalg.norm(self._traj.p_cmd - sp.p_m)) > PASS_THROUGH_M:
-            return sp
-        nxt = sp.motion.then
-        p, R = clamped_target(nxt, self._box_lo, self._box_hi, self._events)
-        with self._lock:
-            if self._setpoint is sp:  # not when a newer motion came in meanwhile
-                self._install(nxt, p, R)
-            return self._setpoint
-
-    def _end_velocity(self, sp: Setpoint) -> NDArray[np.float64] | None:
-        """For a motion with a ``then``: pass its pose along the line to ``then``'s target at
-        ``then``'s top speed (its speed factor included); None without one."""
-        nxt = sp.motion.then
-        if nxt is None:
-            return None
-        top = (self._cap_free_mps if nxt.free_space else self._cap_lin_mps) * min(1.0, nxt.speed_factor)
-        return velocity_toward(sp.p_m, clamp_to_box(nxt.T_base_tcp[:3, 3], self._box_lo, self._box_hi)[0], top)
 
     def set_hand_points(self, points_base: Points | None, stamp_s: float) -> None:
         with self._lock:
@@ -344,7 +347,6 @@ class ServoArm(Arm):
         """One normal cycle. Returns (at rest with the trajectory finished, Ruckig time in us)."""
         now = self._clock()
         sp, hand = self._read_motion(sample)
-        sp = self._pass_into_next(sp)
         caps = self._speed_caps(sp, hand, now)
         brake = self._must_brake(sp, closing, caps, now)
         result, ruckig_us = self._step_trajectory(sp, brake, caps, now)
@@ -352,7 +354,7 @@ class ServoArm(Arm):
         self._send(T_cmd)
         return self._publish_cycle(sample, result, caps.factor, T_cmd, now), ruckig_us
 
-    def _read_motion(self, sample: RobotSample) -> tuple[Setpoint | None, HandPoints | None]:
+    def _read_motion(self, sample: RobotSample) -> tuple[_Setpoint | None, HandPoints | None]:
         """Stage "read state": the present motion and hand points; a motion whose stop condition
         holds for this sample ends here, before anything moves on it."""
         with self._lock:
@@ -379,7 +381,7 @@ class ServoArm(Arm):
         self._events.add("force_guard", f"the TCP force changed by {push_n:.1f} N (guard {limit_n:.1f} N): the arm stops",
                          {"push_n": push_n, "limit_n": limit_n}, always=True)
 
-    def _speed_caps(self, sp: Setpoint | None, hand: HandPoints | None, now: float) -> Caps:
+    def _speed_caps(self, sp: _Setpoint | None, hand: HandPoints | None, now: float) -> _Caps:
         """Stage "hand zone": the motion's top speed (free space or toward a person), capped near
         the hand, times the motion's own speed factor."""
         top_mps = self._cap_free_mps if sp is not None and sp.free_space else self._cap_lin_mps
@@ -389,9 +391,9 @@ class ServoArm(Arm):
             p_target=None if sp is None else sp.p_m, near_hand_ok=sp is not None and sp.motion.near_hand_ok,
             top_mps=top_mps, now_s=now)
         factor = combine_speed_factors(sp.motion.speed_factor if sp is not None else 1.0, hand_cap / top_mps)
-        return Caps(top_mps, factor, top_mps * factor, self._cap_ang_rps * factor)
+        return _Caps(top_mps, factor, top_mps * factor, self._cap_ang_rps * factor)
 
-    def _must_brake(self, sp: Setpoint | None, closing: bool, caps: Caps, now: float) -> bool:
+    def _must_brake(self, sp: _Setpoint | None, closing: bool, caps: _Caps, now: float) -> bool:
         """Stage "watchdog": brake when closing, without a motion, on a stale tracking motion, or
         when the hand zone leaves no speed at all."""
         if closing or sp is None:
@@ -408,7 +410,7 @@ class ServoArm(Arm):
             return True
         return False
 
-    def _step_trajectory(self, sp: Setpoint | None, brake: bool, caps: Caps, now: float) -> tuple[ruckig.Result, float]:
+    def _step_trajectory(self, sp: _Setpoint | None, brake: bool, caps: _Caps, now: float) -> tuple[ruckig.Result, float]:
         """Stage "Ruckig step": toward the motion's target (moved on by its velocity to now), or to
         rest; a step without a profile brakes instead, and a brake without one is a fault."""
         traj = self._traj
@@ -417,7 +419,7 @@ class ServoArm(Arm):
         else:
             p_ref, v_ref = target_now(sp.p_m, sp.motion.v_base_mps, now - sp.motion.stamp_s,
                                       self._scfg.setpoint_max_age_s, self._box_lo, self._box_hi)
-            traj.plan(p_ref, v_ref, sp.R, caps.lin_mps, caps.ang_rps, v_end_mps=self._end_velocity(sp))
+            traj.plan(p_ref, v_ref, sp.R, caps.lin_mps, caps.ang_rps)
         result, ruckig_us = traj.update()
         if result is None:
             self._events.add("trajectory_error", "the trajectory generator found no profile; braking")

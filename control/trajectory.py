@@ -47,27 +47,6 @@ def target_now(p_m: NDArray[np.float64], v_mps: NDArray[np.float64] | None, age_
     return p, np.where(clamped, 0.0, v_mps)
 
 
-def end_velocity_within(v_end_mps: NDArray[np.float64] | None, lin_lim: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``v_end_mps`` scaled down (direction kept) until every axis is within
-    ``TARGET_VELOCITY_FRACTION`` of its limit; zero for None."""
-    if v_end_mps is None:
-        return np.zeros(3)
-    v = np.asarray(v_end_mps, dtype=np.float64).reshape(3)
-    need = np.abs(v)
-    scale = 1.0
-    for n, lim in zip(need, lin_lim):
-        if n > 0.0:
-            scale = min(scale, TARGET_VELOCITY_FRACTION * float(lim) / float(n))
-    return v * max(0.0, scale)
-
-
-def velocity_toward(p_m: NDArray[np.float64], p_next_m: NDArray[np.float64], speed_mps: float) -> NDArray[np.float64] | None:
-    """The velocity from ``p_m`` toward ``p_next_m`` at ``speed_mps``; None when they coincide."""
-    to_go = np.asarray(p_next_m, dtype=np.float64) - np.asarray(p_m, dtype=np.float64)
-    n = float(np.linalg.norm(to_go))
-    return None if n < 1e-6 else to_go / n * speed_mps
-
-
 class CartesianTrajectory:
     """The commanded pose, velocity and acceleration, stepped by Ruckig once per cycle."""
 
@@ -106,11 +85,8 @@ class CartesianTrajectory:
         return T
 
     def plan(self, p_ref: NDArray[np.float64], v_ref: NDArray[np.float64], R_target: NDArray[np.float64],
-             cap_lin_mps: float, cap_ang_rps: float, v_end_mps: NDArray[np.float64] | None = None) -> None:
-        """Ruckig input toward a target at ``p_ref`` moving at ``v_ref``, within the caps.
-
-        ``v_end_mps`` (a still target only): arrive moving at this velocity instead of at rest,
-        scaled down to within the axis limits (Ruckig has no profile for an end velocity above them)."""
+             cap_lin_mps: float, cap_ang_rps: float) -> None:
+        """Ruckig input toward a target at ``p_ref`` moving at ``v_ref``, within the caps."""
         inp = self._inp
         v_cmd = self.v_cmd[:3]
         rot_err = rotvec_from_matrix(R_target @ self.R_cmd.T)
@@ -124,9 +100,7 @@ class CartesianTrajectory:
             if float(np.linalg.norm(to_go)) > DIRECTION_MIN_M or self._last_dir is None:
                 self._last_dir = to_go
             lin_lim = np.asarray(axis_limits(self._last_dir, cap_lin_mps))
-            v_end = end_velocity_within(v_end_mps, lin_lim)
         else:
-            v_end = np.zeros(3)
             self._last_dir = None
             if speed_ref > TARGET_VELOCITY_FRACTION * cap_lin_mps:
                 # Faster than the arm may go: follow at the cap and fall behind, never speed up.
@@ -140,7 +114,7 @@ class CartesianTrajectory:
         inp.current_velocity = [*(v_cmd - v_ref).tolist(), *self.v_cmd[3:].tolist()]
         inp.current_acceleration = self.a_cmd.tolist()
         inp.target_position = [0.0, 0.0, 0.0, *rot_err.tolist()]
-        inp.target_velocity = [*v_end.tolist(), 0.0, 0.0, 0.0]
+        inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
 
     def plan_brake(self) -> None:

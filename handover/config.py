@@ -87,10 +87,6 @@ class TaskConfig(Section):
     place_contact_force_n: float = Field(default=5.0, ge=0, le=100)
     place_search_m: float = Field(default=0.04, ge=0, le=0.2)
     place_speed_factor: float = Field(default=0.2, gt=0, le=1)
-    # The carry passes through the pose above already going down at the descent's speed, into
-    # the descent (control.motion.Motion.then). False: the descent takes over within
-    # task.reach_pos_tol_m of the pose above, from a carry still braking (0.1-0.15 s slower).
-    place_blend: bool = True
     # After letting go (or after an abort with the fingers round the object), the first this far
     # back along the approach axis also goes at place_speed_factor: the pads' length.
     backout_slow_m: float = Field(default=0.05, ge=0, le=0.3)

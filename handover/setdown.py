@@ -20,15 +20,13 @@ from typing import Any
 import numpy as np
 
 from control.interface import ArmState
-from control.motion import Motion, StopCondition, vertical_push_n
+from control.motion import StopCondition, vertical_push_n
 from handover.fsm_table import State, Trigger
 
 # Object points this close to a hand point are ambiguous for the set-down height (one voxel).
 HAND_OVERLAP_M = 0.011
 # Within this (m, horizontally) of the set-down spot, the table pushing back ends the carry.
 PLACE_OVER_SPOT_M = 0.02
-# A blended carry hands the set-down to its descent state this close (m) to the pose above.
-BLEND_AT_M = 0.003
 # Within this (m, horizontally) of it the control loop's stop condition is armed for the carry's end.
 PLACE_GUARD_RADIUS_M = 0.05
 # After the control loop's stop condition stopped the arm, the fingers open once it is this slow (m/s).
@@ -70,7 +68,6 @@ class SetDownSteps:
         self._place_above_z_m = float("nan")
         self._guard_seen_s: float | None = None  # when the state machine first saw a stop condition fire
         self._guard_where = ""
-        self._blended_carry = False  # the carry passes into the descent (Motion.then)
 
     # ----------------------------------------------------------------------------- state entry
     def on_enter_delivering(self, event: Any) -> None:
@@ -83,12 +80,8 @@ class SetDownSteps:
         force = self.arm.state().tcp_force_base_n
         self._place_tare_n = float(force[2]) if force is not None else 0.0
         # The carry runs at the free-space speed: away from the person, and the hand zone's
-        # braking curve still slows it near any hand it sees. With the guarded descent and
-        # task.place_blend it passes through the pose above already going down at the descent's
-        # speed, into the descent (Motion.then), instead of braking to start it from there.
-        self._blended_carry = self._guarded(force) and self.cfg.place_blend
-        then = self._descent(T) if self._blended_carry else None
-        self._move(Motion(T, stamp_s=self.clock(), free_space=True, then=then))
+        # braking curve still slows it near any hand it sees.
+        self._command_move(T, free_space=True)
 
     def on_enter_lowering(self, event: Any) -> None:
         # The guarded descent: slowly down until the table pushes back, at most place_search_m
@@ -98,23 +91,13 @@ class SetDownSteps:
         self.records.event("set_down", phase="lowering", z_m=float(arm.T_base_tcp[2, 3]), speed_mps=arm.tcp_speed_mps)
         self._place_tare_n = float(arm.tcp_force_base_n[2])
         self._place_above_z_m = float(T_above[2, 3])
+        T = T_above.copy()
+        T[2, 3] -= self.cfg.place_clearance_m + self.cfg.place_search_m
         # The control loop stops the arm within its cycle when the table pushes back; the check
         # in _step_lowering at the tick rate (and later still on a busy machine) is the fallback
-        # for an arm without stop conditions. After a blended carry this is the descent already
-        # running, re-tared at its steady speed; the trajectory goes on from where it is.
-        self._move(self._descent(T_above))
-
-    def _guarded(self, force: Any) -> bool:
-        """Whether the set-down feels for the table (a force reading, a contact force, a foot)."""
-        return force is not None and self.cfg.place_contact_force_n > 0 and self._object_below_tcp_m is not None
-
-    def _descent(self, T_above: Any) -> Motion:
-        """The guarded descent from the pose above: at most place_clearance_m + place_search_m
-        down (the workspace box's floor still bounds it), stopped when the table pushes back."""
-        T = np.array(T_above, dtype=np.float64)
-        T[2, 3] -= self.cfg.place_clearance_m + self.cfg.place_search_m
-        return Motion(T, stamp_s=self.clock(), speed_factor=self.cfg.place_speed_factor,
-                      stop=StopCondition.force_above(self.cfg.place_contact_force_n, self._place_tare_n))
+        # for an arm without stop conditions.
+        self._command_move(T, speed_factor=self.cfg.place_speed_factor,
+                           stop=StopCondition.force_above(self.cfg.place_contact_force_n, self._place_tare_n))
 
     def on_enter_unloading(self, event: Any) -> None:
         # Still pressed onto the table (on a busy machine a control cycle ran late and the push
@@ -151,7 +134,7 @@ class SetDownSteps:
             await self._after_stop_condition(arm)
             return
         push_n = self._table_push_n(arm)
-        guarded = self._guarded(arm.tcp_force_base_n)
+        guarded = push_n is not None and self.cfg.place_contact_force_n > 0 and self._object_below_tcp_m is not None
         T_above = self._move_T
         if guarded and push_n is not None and T_above is not None:
             # The foot can meet the table before the pose above (the reconstruction put it too
@@ -171,13 +154,13 @@ class SetDownSteps:
                 return
         # With the guarded descent the pose above is a waypoint (the descent takes over within
         # reach_pos_tol_m of it, without settling); without it the fingers open there, at rest.
-        # Tried: taking over only within 3 mm. A time-optimal carry still moves at about 0.12 m/s
-        # there, mostly sideways, so the straight-down descent braked it all the same, and the
-        # carry and descent together took 0.05-0.13 s longer per object (seed 2, 72 trials).
+        # Tried: taking over only within 3 mm (a time-optimal carry still moves at about 0.12 m/s
+        # there, mostly sideways, and the descent braked it all the same: carry and descent 0.05-0.13 s
+        # longer per object), and a carry aimed at the descent's speed at the pose above, passing
+        # into the descent in the control thread: the descent shortened 0.39 -> 0.23 s, but the
+        # carry lengthened 0.96 -> 1.24 s (seed 0, 72 trials each; issue 16 in the README).
         if not await self._arrived(now, arm, settle=not guarded):
             return
-        if self._blended_carry and T_above is not None and not arm.settled and not self._passing_above(arm, T_above):
-            return  # a blended carry: the descent begins at the pose above, not 2 cm before it
         if not guarded or arm.tcp_force_base_n is None or T_above is None:
             await self._release(arm, "above the table")  # no force reading: open at the pose above
             return
@@ -237,13 +220,6 @@ class SetDownSteps:
             return
         await self._fire(Trigger.EASE_OFF, reason=f"pressed onto the table with {push_n:.1f} N", arm=arm,
                            push_n=push_n)
-
-    @staticmethod
-    def _passing_above(arm: ArmState, T_above: Any) -> bool:
-        """At the pose above (within BLEND_AT_M), or past it on the way down over the spot."""
-        d = arm.T_base_tcp[:3, 3] - T_above[:3, 3]
-        return float(np.linalg.norm(d)) <= BLEND_AT_M or \
-            (float(d[2]) < 0.0 and float(np.linalg.norm(d[:2])) <= PLACE_OVER_SPOT_M)
 
     def _table_push_n(self, arm: ArmState) -> float | None:
         """How far (N) the vertical TCP force has moved from the set-down's reference reading;
