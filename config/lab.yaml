@@ -179,7 +179,7 @@ perception:
     grasp_depth_m: 0.01          # contacts this far behind the fingertips (m)
     finger_width_m: 0.022        # finger pad width (m)
     palm_width_m: 0.04           # palm width across the fingers' travel (m)
-    clearance_half_x_m: 0.055    # hand-clearance box half size along the closing axis (m)
+    clearance_half_x_m: 0.065    # hand-clearance box half size along the closing axis (m): the open fingers and 10 mm beyond
     clearance_half_y_m: 0.021    # ... half size across the fingers (m): the 22 mm pads and 10 mm either side
     clearance_z_min_m: -0.15     # ... from this far behind the fingertips along the approach (m)
     clearance_z_max_m: 0.02      # ... to this far ahead of the fingertips (m)

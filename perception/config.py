@@ -399,12 +399,13 @@ class GraspConfig(Section):
     # Hand-clearance box in the grasp frame: what the open gripper sweeps on its way in. The
     # reference used x +-0.035, y +-0.01, z -0.15..0.20 in GraspNet's frame (origin at the gripper
     # base); here the origin is between the fingertips, so: across the open fingers and their pads
-    # (85 mm + 2 x 12 mm, +-0.055), the 22 mm pad width and 10 mm either side (+-0.021: at +-0.015
-    # the simulated red cup's pads came 4-5 mm from the holding fingers), from 0.15 m behind the tips
+    # (85 mm + 2 x 12 mm) and 10 mm beyond (+-0.065: at +-0.055 the finger link of the sim's gripper,
+    # 58.5 mm out, passed 5 mm from the red cup's holding fingers), the 22 mm pad width and 10 mm
+    # either side (+-0.021: at +-0.015 the red cup's pads came 4-5 mm from them), from 0.15 m behind the tips
     # (fingers, body, wrist) to 0.02 m ahead of them. Nothing of the gripper goes farther ahead;
     # the reference's 0.20 m there reached through the object into the holding hand and rejected
     # every grasp of an object held from behind.
-    clearance_half_x_m: float = Field(default=0.055, gt=0, le=0.3)
+    clearance_half_x_m: float = Field(default=0.065, gt=0, le=0.3)
     clearance_half_y_m: float = Field(default=0.021, gt=0, le=0.3)
     clearance_z_min_m: float = Field(default=-0.15, ge=-1.0, le=0)
     clearance_z_max_m: float = Field(default=0.02, ge=0, le=1.0)
