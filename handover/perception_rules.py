@@ -26,16 +26,26 @@ from handover.fsm_table import TRACKING_STATES, Trigger
 SPEED_WINDOW_S = 0.25
 
 
-def path_speed_mps(samples: deque[tuple[float, np.ndarray]]) -> float:
-    """The mean speed (m/s) along the path through ``(t_s, p_m)`` samples; inf with fewer than
-    two samples or no time between them (a first sighting is not yet known to be still)."""
-    if len(samples) < 2:
-        return float("inf")
-    span_s = samples[-1][0] - samples[0][0]
-    if span_s <= 0.0:
-        return float("inf")
-    p = np.array([s[1] for s in samples])
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() / span_s)
+class PathSpeed:
+    """The mean speed (m/s) along the path of the grasp pose over the last ``window_s``: the path
+    length through the samples divided by their time span. inf until two samples span some time
+    (a first sighting, or one after a gap longer than the window, is not yet known to be still)."""
+
+    def __init__(self, window_s: float = SPEED_WINDOW_S) -> None:
+        self.window_s = window_s
+        self._samples: deque[tuple[float, np.ndarray]] = deque()
+
+    def update(self, t_s: float, p_m: np.ndarray) -> float:
+        """Add a sample and return the speed; a sample no newer than the last changes nothing."""
+        samples = self._samples
+        if not samples or t_s > samples[-1][0]:
+            samples.append((t_s, np.array(p_m, dtype=np.float64).reshape(3)))
+            while samples[0][0] < t_s - self.window_s:
+                samples.popleft()
+        if len(samples) < 2:
+            return float("inf")
+        p = np.array([s[1] for s in samples])
+        return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() / (samples[-1][0] - samples[0][0]))
 
 
 class PerceptionRules:
@@ -50,8 +60,8 @@ class PerceptionRules:
         self._max_object_z_m = -float("inf")
         self._object_gone = ""  # why the object counts as withdrawn or dropped, once it does
         self._last_invalid_reason = ""  # the newest invalid result's reason, for the 10 s rule's message
-        self._speed_mps = float("inf")  # the target speed of the "stable" rule (path_speed_mps)
-        self._grasp_samples: deque[tuple[float, np.ndarray]] = deque()
+        self._speed_mps = float("inf")  # the target speed of the "stable" rule
+        self._grasp_path = PathSpeed()
 
     def _read_target(self, now: float) -> tuple[HandoverTarget | None, bool]:
         """(newest target if fresh else None, whether a fresh result exists at all)."""
@@ -79,19 +89,12 @@ class PerceptionRules:
         return (tgt if tgt.T_base_grasp is not None and tgt.T_base_standoff is not None else None), True
 
     def _update_speed(self, tgt: HandoverTarget) -> None:
-        """The target speed of the "stable" rule from this result's grasp pose (or its own velocity)."""
-        if tgt.T_base_grasp is None:
-            return
+        """The target speed of the "stable" rule from this result's grasp pose (or its own
+        velocity); the caller has checked that it carries a grasp."""
         if tgt.v_base_mps is not None:
             self._speed_mps = float(np.linalg.norm(tgt.v_base_mps))
-            return
-        samples = self._grasp_samples
-        if samples and tgt.t_s <= samples[-1][0]:
-            return  # the same frame again (or an older one): nothing new about the motion
-        samples.append((tgt.t_s, tgt.T_base_grasp[:3, 3].copy()))
-        while samples[0][0] < tgt.t_s - SPEED_WINDOW_S:
-            samples.popleft()
-        self._speed_mps = path_speed_mps(samples)
+        else:
+            self._speed_mps = self._grasp_path.update(tgt.t_s, tgt.T_base_grasp[:3, 3])
 
     async def _tracked_target(self, now: float) -> HandoverTarget | None:
         """The target to act on in a tracking state, or None after holding/aborting as the rules say."""

@@ -271,23 +271,14 @@ def test_the_stable_rule_sees_a_stop_within_its_window_and_never_a_sway_as_still
     """At the cameras' 10 Hz: a hand that stops reads still within SPEED_WINDOW_S (the average it
     replaced lagged 0.2-0.3 s, and the standoff's timer counted the lag again), a 2 Hz sway never
     does (a line fitted through it would), and a still hand's noise stays below the rule."""
-    from collections import deque
-
-    from handover.perception_rules import SPEED_WINDOW_S, path_speed_mps
+    from handover.perception_rules import SPEED_WINDOW_S, PathSpeed
 
     stable_mps = TaskConfig().stable_speed_mps
     rng = np.random.default_rng(0)
 
     def speeds(pos) -> list[tuple[float, float]]:
-        window: deque = deque()
-        out = []
-        for k in range(40):
-            t = 0.1 * k
-            window.append((t, pos(t)))
-            while window[0][0] < t - SPEED_WINDOW_S:
-                window.popleft()
-            out.append((t, path_speed_mps(window)))
-        return out
+        path = PathSpeed()
+        return [(0.1 * k, path.update(0.1 * k, pos(0.1 * k))) for k in range(40)]
 
     stop_s = 2.0
     moving = speeds(lambda t: np.array([0.35 * min(t, stop_s), 0.0, 0.0]) + rng.normal(0, 0.002, 3))
@@ -297,7 +288,9 @@ def test_the_stable_rule_sees_a_stop_within_its_window_and_never_a_sway_as_still
     assert all(v <= stable_mps for t, v in moving if t >= first_still)
     sway = speeds(lambda t: np.array([0.0, 0.05 * np.sin(2 * np.pi * 2.0 * t + 0.3), 0.0]))
     assert all(v > stable_mps for t, v in sway[1:])
-    assert path_speed_mps(deque([(0.0, np.zeros(3))])) == float("inf")  # a first sighting is not still
+    first = PathSpeed()
+    assert first.update(0.0, np.zeros(3)) == float("inf")  # a first sighting is not still
+    assert first.update(0.0, np.ones(3)) == float("inf")  # nor is the same frame again
 
 
 def test_mermaid_diagram_lists_every_state() -> None:

@@ -134,7 +134,8 @@ def test_a_new_motion_or_a_hold_clears_the_report() -> None:
         assert wait_until(lambda: arm.state().stopped_by is not None, 3.0)
         arm.hold()
         assert arm.state().stopped_by is None
-        assert wait_until(lambda: arm.state().speed_factor >= 0.0, 0.1)  # the next cycle runs on
+        t_held = arm.state().t_s
+        assert wait_until(lambda: arm.state().t_s > t_held, 0.5)  # and after the next cycle too
         assert arm.state().stopped_by is None
     finally:
         arm.close()
