@@ -38,6 +38,7 @@ task:
   home_pose: [0.45, 0.0, 0.40, 1.2092, 1.2092, 1.2092]   # where the arm waits and returns to (UR pose vector)
   retract_lift_m: 0.05           # the retract goes back to the standoff and up by this (m)
   retract_blend_m: 0.05          # the carry takes over this close to the retract's end (m), without braking there
+  standoff_blend_m: 0.04         # the grasp approach takes over this close to the standoff (m) when the target is already stable
   tick_hz: 50.0                  # decision rate of the state machine (Hz)
 
 cameras:

@@ -99,6 +99,10 @@ class TaskConfig(Section):
     # carry instead of braking to the standoff first. The object has then backed out of the hand
     # by the standoff distance less this (10 cm with the defaults).
     retract_blend_m: float = Field(default=0.05, ge=0, le=0.3)
+    # The grasp approach takes over this close to the standoff (m) when the target has already
+    # been stable for stable_time_s on the way there: the arm turns onto the approach axis
+    # without braking to a stop at the standoff first. An unstable target still waits there.
+    standoff_blend_m: float = Field(default=0.04, ge=0, le=0.1)
     # The state machine's decision rate.
     tick_hz: float = Field(default=50.0, gt=1, le=500)
 

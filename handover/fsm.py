@@ -329,9 +329,20 @@ class HandoverTask(PerceptionRules, SetDownSteps):
             self._stable_since_s = None
         elif self._stable_since_s is None:
             self._stable_since_s = now
-        if self._near(arm.T_base_tcp, sent, self.cfg.reach_pos_tol_m, self.cfg.reach_rot_tol_rad) and \
+        # A target that has been still for stable_time_s on the way makes the standoff a waypoint:
+        # the grasp approach takes over within standoff_blend_m of it in this same tick, and the
+        # arm turns onto the approach axis at the speed it has instead of braking to a stop there
+        # and starting again (the benchmark's median TCP speed fell to 0.08 m/s at the standoff).
+        stable = self._stable_since_s is not None and now - self._stable_since_s >= self.cfg.stable_time_s
+        tol_m = max(self.cfg.reach_pos_tol_m, self.cfg.standoff_blend_m) if stable else self.cfg.reach_pos_tol_m
+        if self._near(arm.T_base_tcp, sent, tol_m, self.cfg.reach_rot_tol_rad) and \
                 self._near(sent, tgt.T_base_standoff, 1e-3, 1e-2):
-            await self._fire(Trigger.REACHED_STANDOFF, reason="at the standoff pose")
+            await self._fire(Trigger.REACHED_STANDOFF,
+                             reason="passing the standoff pose, target stable" if stable else "at the standoff pose")
+            if stable and self.state == State.STANDOFF:
+                await self._step_standoff(now, arm)
+                if self.state == State.GRASPING:
+                    await self._step_grasping(now, arm)
 
     async def _step_standoff(self, now: float, arm: ArmState) -> None:
         if self._time_in_state(now) > self.cfg.approach_timeout_s:
@@ -343,8 +354,8 @@ class HandoverTask(PerceptionRules, SetDownSteps):
             self._stable_since_s = None
             return
         self._track(tgt.T_base_standoff, tgt)
-        aligned = self._near(arm.T_base_tcp, tgt.T_base_standoff, 2 * self.cfg.reach_pos_tol_m,
-                             2 * self.cfg.reach_rot_tol_rad)
+        aligned = self._near(arm.T_base_tcp, tgt.T_base_standoff,
+                             max(2 * self.cfg.reach_pos_tol_m, self.cfg.standoff_blend_m), 2 * self.cfg.reach_rot_tol_rad)
         if not aligned or self._speed_mps > self.cfg.stable_speed_mps or self.gripper_busy:
             self._stable_since_s = None
             return

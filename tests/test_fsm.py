@@ -267,6 +267,54 @@ async def test_standoff_waits_for_a_stable_target(tmp_path: Path) -> None:
     assert t_grasp - t_start > 0.9
 
 
+class PoseAtMoveArm(FakeArm):
+    """Also records where the TCP was when each motion was sent."""
+
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.tcp_at_move: list[np.ndarray] = []
+
+    def move(self, motion: Motion):
+        self.tcp_at_move.append(self.T[:3, 3].copy())
+        return super().move(motion)
+
+
+def _tcp_at_first_grasp_setpoint(arm: PoseAtMoveArm) -> np.ndarray:
+    i = next(k for k, (_, near) in enumerate(arm.targets) if near)
+    return arm.tcp_at_move[i]
+
+
+@pytest.mark.parametrize("blend_m", [0.04, 0.0])
+async def test_a_target_stable_on_the_way_makes_the_standoff_a_waypoint(tmp_path: Path, blend_m: float) -> None:
+    # The arm comes down 5 cm from home to the standoff at 0.2 m/s; the person is still from the
+    # start, so the stable rule holds after 0.05 s, long before the arm gets there.
+    arm = PoseAtMoveArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.2)
+    out, path, arm, _, events = await run(tmp_path, still_person, arm=arm, standoff_blend_m=blend_m)
+    assert out.outcome == "delivered", out
+    assert path[:4] == ["waiting_for_object", "approaching", "standoff", "grasping"]
+    standoff_p = still_person(0.0, 0).T_base_standoff[:3, 3]
+    from_standoff_m = float(np.linalg.norm(_tcp_at_first_grasp_setpoint(arm) - standoff_p))
+    reach_m = TaskConfig().reach_pos_tol_m
+    if blend_m > reach_m:
+        # The grasp was commanded while the arm still moved toward the standoff, blend_m short of it.
+        assert reach_m < from_standoff_m <= blend_m + 0.005, from_standoff_m
+        reasons = [e["reason"] for e in events if e.get("dst") == "standoff"]
+        assert reasons == ["passing the standoff pose, target stable"]
+    else:
+        assert from_standoff_m <= reach_m
+
+
+async def test_an_unstable_target_still_stops_the_arm_at_the_standoff(tmp_path: Path) -> None:
+    def script(t: float, i: int):
+        sway = 0.05 * np.sin(2 * np.pi * 2.0 * t) if t < 1.0 else 0.0  # sways fast for 1 s, then still
+        return side_grasp_target(OBJECT_P + np.array([0, sway, 0]), t_s=time.monotonic(), frame_index=i)
+    arm = PoseAtMoveArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.5)
+    out, path, arm, _, _ = await run(tmp_path, script, arm=arm, stable_time_s=0.2)
+    assert out.outcome == "delivered", out
+    standoff_p = side_grasp_target(OBJECT_P, t_s=0.0, frame_index=0).T_base_standoff[:3, 3]
+    assert float(np.linalg.norm(_tcp_at_first_grasp_setpoint(arm) - standoff_p)) <= TaskConfig().reach_pos_tol_m
+
+
 def test_the_stable_rule_sees_a_stop_within_its_window_and_never_a_sway_as_still() -> None:
     """At the cameras' 10 Hz: a hand that stops reads still within SPEED_WINDOW_S (the average it
     replaced lagged 0.2-0.3 s, and the standoff's timer counted the lag again), a 2 Hz sway never
