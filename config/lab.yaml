@@ -198,6 +198,8 @@ perception:
     approach_max_angle_rad: 0.8  # approach at most this far from the robot-side direction (rad)
     rotation_weight_m_per_rad: 0.05  # grasp selection: metres a radian of rotation counts as (m/rad)
     hysteresis_m: 0.02           # switch grasps only when better by this (m)
+    hand_distance_weight: 2.0    # ... and a metre between the clearance box and the hand, up to the cap, counts as this many metres less travel (-)
+    hand_distance_cap_m: 0.05    # ... up to this (m; larger steered to tilted grasps across a cup)
 
 robot:
   type: ur_rtde                  # ur_rtde | sim

@@ -120,8 +120,10 @@ class SafetyConfig(Section):
     # (quasi-static contact with a hand, ISO/TS 15066, is limited by force, not speed).
     near_hand_speed_mps: float = Field(default=0.05, ge=0, le=0.2)
     # Outside the hand zone the cap is the speed that can brake to hand_slow_speed_mps at the
-    # zone's edge at this deceleration: two thirds of max_accel_mps2, the rest is margin for the
-    # jerk ramp and one cycle of reaction, so the arm enters the zone already slow.
+    # zone's edge at this deceleration (after the reaction allowance for the jerk ramp and two
+    # cycles), so the arm enters the zone already slow: 40 % of max_accel_mps2, the rest is margin.
+    # A motion receding from the hand may go as fast as braking at max_accel_mps2 itself allows
+    # (control.hand_zone), so it can still brake in time should it turn toward the hand.
     hand_brake_decel_mps2: float = Field(default=1.0, gt=0, le=10)
     # Measured TCP more than this from the command for longer than tracking_error_time_s: the arm
     # is not following (servo commands report success as soon as they are sent), so hold. The

@@ -33,15 +33,18 @@ class HandPoints:
     stamp_s: float
 
 
-def is_retreat(p_cmd: NDArray[np.float64], p_target: NDArray[np.float64], d_now_m: float, hand_points: Points) -> bool:
-    """Whether the way to ``p_target`` starts by opening the distance to the hand."""
+def is_retreat(p_cmd: NDArray[np.float64], p_target: NDArray[np.float64], d_now_m: float, hand_points: Points,
+               min_gain: float = RETREAT_MIN_GAIN) -> bool:
+    """Whether the way to ``p_target`` starts by opening the distance to the hand by at least
+    ``min_gain`` of the way gone (0: it does not close on the hand; the distance from a point to
+    a straight line only grows past its nearest point, so neither does the rest of the way)."""
     to_go = p_target - p_cmd
     n = float(np.linalg.norm(to_go))
     if n < DIRECTION_MIN_M:
         return False
     step = to_go / n * min(n, RETREAT_PROBE_M)
     for frac in (0.5, 1.0):  # both halves of the probe must gain distance
-        if nearest_distance_m(p_cmd + frac * step, hand_points) < d_now_m + RETREAT_MIN_GAIN * frac * float(np.linalg.norm(step)):
+        if nearest_distance_m(p_cmd + frac * step, hand_points) < d_now_m + min_gain * frac * float(np.linalg.norm(step)):
             return False
     return True
 
@@ -82,8 +85,9 @@ class HandZone:
 
         Distance from the commanded TCP, less the way it goes before a deceleration can start
         (``reaction_time_s``); outside the zone the cap is the speed that can still brake to the
-        zone's speed at its edge. The motion's own top speed is the ceiling. ``p_target`` is the
-        motion's target (None while braking): a move away from the hand keeps the zone's speed.
+        zone's speed at its edge (at ``hand_brake_decel_mps2``; a move receding from the hand, at
+        the arm's own ``max_accel_mps2``). The motion's own top speed is the ceiling. ``p_target``
+        is the motion's target (None while braking): a move away from the hand keeps the zone's speed.
         """
         if hand is None:
             return top_mps
@@ -100,6 +104,22 @@ class HandZone:
             near_hand_speed_mps=scfg.near_hand_speed_mps,
             brake_decel_mps2=scfg.hand_brake_decel_mps2,
         )
+        if p_target is not None and d_eff >= scfg.hand_slow_zone_m and cap < top_mps and \
+                is_retreat(p_cmd, p_target, d, hand.points_base, min_gain=0.0):
+            # Outside the zone, on a way that does not close on the hand: the cap is the speed from
+            # which the arm can still brake to the zone's speed at the zone's edge at its own
+            # deceleration limit (after the reaction allowance), not at the gentler
+            # hand_brake_decel_mps2 kept for the motions toward the hand. Should the motion turn
+            # toward the hand, that guarantee still holds; the gentler curve takes over again from
+            # the next cycle. Without this the carry to the table, sideways and away from the
+            # person, ran at 0.6-0.8 m/s with their hand 0.35-0.6 m from it.
+            recede_cap = hand_speed_cap_mps(
+                d_eff, max_speed_mps=top_mps, slow_zone_m=scfg.hand_slow_zone_m, slow_speed_mps=scfg.hand_slow_speed_mps,
+                stop_m=scfg.hand_stop_m, brake_decel_mps2=self._lim.max_accel_mps2)
+            if recede_cap > cap:
+                cap = recede_cap
+                self._events.add("hand_receding", f"not closing on the hand: up to {cap:.3f} m/s, {d:.3f} m from it",
+                                 {"cap_mps": cap, "distance_m": d})
         if p_target is not None and cap < scfg.hand_slow_speed_mps and is_retreat(p_cmd, p_target, d, hand.points_base):
             # Moving away from the hand is always allowed at the zone's speed: a person who
             # steps into the arm must never pin it in place next to their hand.

@@ -188,7 +188,7 @@ class ChainPerceiver(Perceiver):
             return self._invalid(frame, why or f"no grasp clear of the hand ({grasps.reason if grasps is not None else 'not planned'})",
                                  obs)
         # The grasps live in the wrist frame of the kept reconstruction; anchor them on the latest wrist.
-        sel = self.selector.select(grasps, obs.T_base_wrist, T_base_tcp)
+        sel = self.selector.select(grasps, obs.T_base_wrist, T_base_tcp, kept.hand_points_wrist)
         if sel.choice is None:
             return self._invalid(frame, why or sel.reason, obs)
         c = sel.choice

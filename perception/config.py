@@ -432,6 +432,14 @@ class GraspConfig(Section):
     # Selection: cost = position distance + rotation_weight * angle; switch only if better by this.
     rotation_weight_m_per_rad: float = Field(default=0.05, ge=0, le=1.0)
     hysteresis_m: float = Field(default=0.02, ge=0, le=0.5)
+    # ... less hand_distance_weight x the distance from the grasp's clearance box (above) to the
+    # nearest hand point, up to hand_distance_cap_m: the arm's speed cap falls toward the hand
+    # (safety.hand_slow_zone_m), so a grasp 1 cm farther from the fingers is both clearer of them
+    # and reached sooner in the last, slowest centimetres. 0: the nearest clear grasp. The cap
+    # keeps the preference from steering to the ends of the object: with 0.12 m it chose grasps
+    # tilted across an 80 mm cup (86 mm between the pads), and one fell over at the release.
+    hand_distance_weight: float = Field(default=2.0, ge=0, le=10.0)
+    hand_distance_cap_m: float = Field(default=0.05, ge=0, le=0.5)
 
     @model_validator(mode="after")
     def _geometry(self) -> "GraspConfig":

@@ -78,6 +78,31 @@ def points_in_box(
     return counts
 
 
+def box_distance_m(
+    T_wrist_grasp: NDArray[np.float64],
+    points_wrist: Points,
+    half_x_m: float,
+    half_y_m: float,
+    z_min_m: float,
+    z_max_m: float,
+) -> NDArray[np.float64]:
+    """Distance (m) from the grasp-frame box of ``points_in_box`` to the nearest point, per grasp
+    (M,): 0 with a point inside, inf without points."""
+    m = T_wrist_grasp.shape[0]
+    out = np.full(m, np.inf)
+    pts = np.asarray(points_wrist, dtype=np.float32).reshape(-1, 3)
+    if pts.shape[0] == 0 or m == 0:
+        return out
+    cz, hz = (z_min_m + z_max_m) / 2.0, (z_max_m - z_min_m) / 2.0
+    for sl in chunks(pts.shape[0], m):
+        lx, ly, lz = local_coordinates(T_wrist_grasp[sl], pts)
+        ex = np.maximum(np.abs(lx) - half_x_m, 0.0)
+        ey = np.maximum(np.abs(ly) - half_y_m, 0.0)
+        ez = np.maximum(np.abs(lz - cz) - hz, 0.0)
+        out[sl] = np.sqrt(np.min(ex * ex + ey * ey + ez * ez, axis=0))
+    return out
+
+
 def grasps_in_base(T_base_wrist: Mat4, T_wrist_grasp: NDArray[np.float64]) -> NDArray[np.float64]:
     """(N, 4, 4) grasps moved with the wrist: T_base_grasp = T_base_wrist @ T_wrist_grasp."""
     return np.einsum("ij,njk->nik", T_base_wrist, T_wrist_grasp)
