@@ -1,7 +1,7 @@
 """Grasp planning on the object cloud (antipodal sampler, hand filter) and grasp selection."""
 
 from perception.grasps.antipodal import AntipodalPlanner, Candidates
-from perception.grasps.frames import FLIP_Z, grasps_in_base, points_in_box
+from perception.grasps.frames import FLIP_Z, box_distance_m, grasps_in_base, points_in_box
 from perception.grasps.normals import estimate_normals
 from perception.grasps.selection import GraspChoice, GraspSelector, SelectionResult
 
@@ -12,6 +12,7 @@ __all__ = [
     "GraspChoice",
     "GraspSelector",
     "SelectionResult",
+    "box_distance_m",
     "estimate_normals",
     "grasps_in_base",
     "points_in_box",

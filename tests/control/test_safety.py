@@ -108,3 +108,37 @@ def test_event_log_rate_limits_repeats() -> None:
     assert [e.kind for e in events] == ["clamp", "clamp", "stop"]
     assert events[1].data["repeats"] == 10.0
     assert log.drain() == []
+
+
+def test_outside_the_zone_a_motion_that_does_not_close_on_the_hand_may_brake_at_the_arm_limit() -> None:
+    """The far field: toward the hand, the speed that brakes to the zone's speed at its edge at
+    hand_brake_decel_mps2; sideways or away from it, at the arm's own max_accel_mps2 (which it can
+    still do should it turn toward the hand). Inside the zone both are the braking curve."""
+    from control.config import MotionLimits, SafetyConfig
+    from control.hand_zone import HandPoints, HandZone
+
+    lim, scfg = MotionLimits(), SafetyConfig()
+    zone = HandZone(lim, scfg, 0.008, EventLog(1.0, lambda: 0.0))
+    hand = HandPoints(np.array([[0.0, 0.0, 0.0]]), stamp_s=0.0)
+    p = np.array([0.30, 0.0, 0.0])
+    still = np.zeros(3)
+
+    def cap(target) -> float:
+        return zone.cap_mps(hand, p_cmd=p, v_cmd=still, a_cmd=still, p_target=np.asarray(target, dtype=float),
+                            near_hand_ok=False, top_mps=1.0, now_s=0.0)
+
+    def curve(decel: float) -> float:
+        return hand_speed_cap_mps(0.30, max_speed_mps=1.0, slow_zone_m=scfg.hand_slow_zone_m,
+                                  slow_speed_mps=scfg.hand_slow_speed_mps, stop_m=scfg.hand_stop_m, brake_decel_mps2=decel)
+
+    toward, away, sideways = cap([0.0, 0.0, 0.0]), cap([0.9, 0.0, 0.0]), cap([0.30, 0.5, 0.0])
+    assert toward == pytest.approx(curve(scfg.hand_brake_decel_mps2))
+    assert away == pytest.approx(curve(lim.max_accel_mps2)) and sideways == away
+    assert toward < away <= 1.0
+    # A way that starts sideways but bends toward the hand closes on it: the gentle curve.
+    assert cap([0.05, 0.02, 0.0]) == toward
+    # Inside the zone the braking curve holds whatever the direction (a retreat keeps the zone's speed).
+    p = np.array([0.08, 0.0, 0.0])
+    assert cap([0.08, 0.5, 0.0]) == pytest.approx(hand_speed_cap_mps(
+        0.08, max_speed_mps=1.0, slow_zone_m=scfg.hand_slow_zone_m, slow_speed_mps=scfg.hand_slow_speed_mps,
+        stop_m=scfg.hand_stop_m))

@@ -10,7 +10,7 @@ import pytest
 
 from control.interface import SafetyStatus
 from control.motion import Motion, StopCondition
-from control.safety import stopping_distance_m
+from control.safety import hand_speed_cap_mps, stopping_distance_m
 from control.servo import ServoArm
 from tests.control.conftest import BOX, offset, wait_until
 
@@ -423,6 +423,47 @@ def test_free_space_motion_from_its_top_speed_brakes_for_a_hand_at_the_braking_d
         dist.append(float(np.linalg.norm(arm.state().T_base_tcp[:3, 3] - hand)))
         time.sleep(0.004)
     assert min(dist) >= 0.02 - 1e-4
+
+
+def test_a_carry_away_from_the_hand_runs_faster_and_turned_back_still_stops_short_of_it(arm_factory: ArmFactory) -> None:
+    """Away from a hand, outside its zone, the cap is braking at the arm's own deceleration limit,
+    not the gentler one kept for motions toward it; should the motion turn back at that speed, the
+    arm still enters the zone no faster than the zone's speed and stops short of ``hand_stop_m``."""
+    arm = arm_factory()  # the defaults: zone 0.12 m, 0.25 m/s at its edge, stop at 0.02 m, 1 m/s top
+    scfg, lim = arm._scfg, arm._ccfg.limits
+    T_start = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
+    T_start[:3, 3] = [0.30, 0.30, 0.30]  # the way out, the hand and the way back all in the box
+    arm.move(Motion(T_start, stamp_s=time.monotonic(), free_space=True))
+    assert wait_until(lambda: arm.state().settled and np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T_start[:3, 3]) < 1e-3, 4.0)
+    direction = np.array([0.5, -0.8, 0.0]) / np.linalg.norm([0.5, -0.8, 0.0])
+    hand = T_start[:3, 3] - 0.15 * direction  # 15 cm behind the start, outside the zone
+    away = offset(T_start, list(0.70 * direction))
+    log = []
+    turned = False
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 4.0:
+        arm.set_hand_points(hand[None, :], time.monotonic())
+        st = arm.state()
+        d = float(np.linalg.norm(st.T_base_tcp[:3, 3] - hand))
+        if not turned and d >= 0.50:
+            turned = True  # at speed, half a metre out: back at the hand
+            t_turn = len(log)
+        goal = offset(T_start, list(-0.145 * direction)) if turned else away
+        arm.move(Motion(goal, stamp_s=time.monotonic(), free_space=True))
+        log.append((d, st.tcp_speed_mps))
+        time.sleep(0.004)
+    assert turned
+    def gentle(d: float) -> float:  # the cap toward a hand, even without the reaction allowance
+        return hand_speed_cap_mps(d, max_speed_mps=1.0, slow_zone_m=scfg.hand_slow_zone_m,
+                                  slow_speed_mps=scfg.hand_slow_speed_mps, stop_m=scfg.hand_stop_m,
+                                  brake_decel_mps2=scfg.hand_brake_decel_mps2)
+    # On the way out it went faster than a motion toward the hand may there.
+    assert max(s - gentle(d) for d, s in log[:t_turn] if 0.2 <= d <= 0.45) > 0.05
+    assert max(s for _, s in log) <= 1.0 + SPEED_TOL_MPS
+    back = log[t_turn:]
+    assert all(s <= 0.25 + SPEED_TOL_MPS for d, s in back if d <= scfg.hand_slow_zone_m)
+    assert min(d for d, _ in back) >= scfg.hand_stop_m - 1e-4
+    assert lim.max_accel_mps2 > scfg.hand_brake_decel_mps2
 
 
 def test_the_reaction_allowance_follows_the_present_acceleration(arm_factory: ArmFactory) -> None:

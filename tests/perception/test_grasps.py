@@ -9,7 +9,7 @@ import pytest
 
 from core.types import invert, transform_points
 from perception.config import GraspConfig, VisualHullConfig
-from perception.grasps import AntipodalPlanner, points_in_box
+from perception.grasps import AntipodalPlanner, box_distance_m, points_in_box
 from perception.reconstruction import make_reconstructor
 from tests.perception.synthetic import Box, Cylinder, Scene, pose, surface_points_wrist
 
@@ -124,6 +124,29 @@ def test_vectorised_box_count_matches_a_loop() -> None:
                            CFG.clearance_z_max_m)
     assert counts.sum() > 0
     assert np.array_equal(counts, _naive_in_box(T, pts, CFG))
+
+
+def test_box_distance_is_zero_inside_and_the_gap_outside_the_box() -> None:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(8)
+    T = np.tile(np.eye(4), (50, 1, 1))
+    T[:, :3, :3] = Rotation.random(50, random_state=9).as_matrix()
+    T[:, :3, 3] = rng.uniform(-0.1, 0.1, (50, 3))
+    pts = rng.uniform(-0.25, 0.25, (700, 3))
+    box = (CFG.clearance_half_x_m, CFG.clearance_half_y_m, CFG.clearance_z_min_m, CFG.clearance_z_max_m)
+    d = box_distance_m(T, pts, *box)
+    # Against a loop: the distance from each box (clamp the local point into it) to the nearest point.
+    lo = np.array([-box[0], -box[1], box[2]])
+    hi = np.array([box[0], box[1], box[3]])
+    for k in range(len(T)):
+        local = transform_points(invert(T[k]), pts)
+        assert d[k] == pytest.approx(np.min(np.linalg.norm(local - np.clip(local, lo, hi), axis=1)), abs=1e-6)
+    assert np.array_equal(d == 0.0, points_in_box(T, pts, *box) > 0)
+    # One point 3 cm beyond the box's side across the fingers (y); no points at all.
+    side = np.array([[0.0, CFG.clearance_half_y_m + 0.03, -0.05]])
+    assert box_distance_m(np.eye(4)[None], side, *box)[0] == pytest.approx(0.03, abs=1e-6)
+    assert box_distance_m(np.eye(4)[None], np.zeros((0, 3)), *box)[0] == np.inf
 
 
 def test_approach_hint_is_respected() -> None:
