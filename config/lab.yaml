@@ -200,6 +200,7 @@ perception:
     hysteresis_m: 0.02           # switch grasps only when better by this (m)
     hand_distance_weight: 2.0    # ... and a metre between the clearance box and the hand, up to the cap, counts as this many metres less travel (-)
     hand_distance_cap_m: 0.05    # ... up to this (m; larger steered to tilted grasps across a cup)
+    score_weight_m: 0.1          # ... and a planner score 1 below the best counts as this much more travel (m)
 
 robot:
   type: ur_rtde                  # ur_rtde | sim

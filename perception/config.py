@@ -440,6 +440,11 @@ class GraspConfig(Section):
     # tilted across an 80 mm cup (86 mm between the pads), and one fell over at the release.
     hand_distance_weight: float = Field(default=2.0, ge=0, le=10.0)
     hand_distance_cap_m: float = Field(default=0.05, ge=0, le=0.5)
+    # ... plus score_weight_m x how far the grasp's planner score (0..1) falls short of the best
+    # one's. Without it the room from the hand alone chose, for the make demo's red cup, a grasp
+    # scored 0.25 over one scored 0.59 that had 39 mm of room already: tilted across the 80 mm
+    # cup, 84 mm between the pads, and the cup fell over at the release. 0: scores unused.
+    score_weight_m: float = Field(default=0.1, ge=0, le=1.0)
 
     @model_validator(mode="after")
     def _geometry(self) -> "GraspConfig":

@@ -105,6 +105,8 @@ class GraspSelector:
             d_m = box_distance_m(grasps.T_wrist_grasp, hand_points_wrist, c.clearance_half_x_m, c.clearance_half_y_m,
                                  c.clearance_z_min_m, c.clearance_z_max_m)
             cost = cost - c.hand_distance_weight * np.tile(np.minimum(d_m, c.hand_distance_cap_m), 2)
+        if c.score_weight_m > 0:
+            cost = cost + c.score_weight_m * np.tile(float(np.max(grasps.scores)) - grasps.scores, 2)
         T_standoff = standoff_pose(T_base, self.standoff_m)
         in_ws = self._in_workspace(T_base[:, :3, 3]) & self._in_workspace(T_standoff[:, :3, 3])
         if not np.any(in_ws):

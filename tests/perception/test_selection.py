@@ -19,7 +19,8 @@ def _grasps(*xyz: tuple[float, float, float], t_s: float = 0.0, jitter_m: float 
     T = np.stack([pose((0.0, np.pi / 2, 0.0), p) for p in xyz])
     T[:, :3, 3] += jitter_m
     n = len(xyz)
-    return GraspSet(t_s=t_s, T_wrist_grasp=T, scores=np.linspace(1.0, 0.5, n), widths_m=np.full(n, 0.05))
+    # Equal scores: these tests are about distances (the score term has its own test).
+    return GraspSet(t_s=t_s, T_wrist_grasp=T, scores=np.full(n, 0.8), widths_m=np.full(n, 0.05))
 
 
 def _gripper_at(gs: GraspSet, i: int, offset_wrist: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> np.ndarray:
@@ -77,6 +78,18 @@ def test_a_grasp_farther_from_the_hand_wins_over_a_slightly_nearer_one() -> None
     # Beyond hand_distance_cap_m of room both count the same: the nearer grasp again.
     far = hand + np.array([0.0, 0.3, 0.0])
     assert GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, far[None]).choice.index == 0
+
+
+def test_room_from_the_hand_does_not_buy_a_much_worse_scored_grasp() -> None:
+    # As in the make demo's red cup: a grasp scored 0.59 with 39 mm between its box and the hand,
+    # and one scored 0.25 with 56 mm, equally near the gripper.
+    gs = _grasps((0.0, 0.0, 0.0), (0.0, -0.017, 0.0))
+    gs = GraspSet(t_s=0.0, T_wrist_grasp=gs.T_wrist_grasp, scores=np.array([0.59, 0.25]), widths_m=gs.widths_m)
+    hand = gs.T_wrist_grasp[0][:3, :3] @ np.array([0.0, CFG.clearance_half_y_m + 0.039, -0.05]) + gs.T_wrist_grasp[0][:3, 3]
+    gripper = _gripper_at(gs, 0, (0.0, -0.0085, 0.0))
+    assert GraspSelector(CFG.model_copy(update={"score_weight_m": 0.0})).select(
+        gs, T_BASE_WRIST, gripper, hand[None]).choice.index == 1  # room alone: the poorer grasp
+    assert GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, hand[None]).choice.index == 0
 
 
 def test_the_flip_nearer_the_gripper_orientation_is_chosen() -> None:
