@@ -55,6 +55,9 @@ __all__ = ["ACTIVE_STATES", "SET_DOWN_STATES", "STATES", "TRACKING_STATES", "TRA
 
 # A backout shorter than this (m) is not worth a waypoint.
 MIN_BACKOUT_M = 0.005
+# A grasp whose fingers stopped within this of where they had opened moved them by less than a
+# 2F-85 position count (0.33 mm) past the open pads: they never closed on the object.
+FULL_OPEN_MARGIN_M = 0.0005
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
 
@@ -116,6 +119,7 @@ class HandoverTask(PerceptionRules, SetDownSteps):
             after_state_change="_after_state_change",
         )
         self.home_T = pose_from_vector(cfg.home_pose)
+        self._open_width_m: float | None = None  # where the fingers stopped when they last opened
         self.delivery_T = pose_from_vector(cfg.delivery_pose)
         self._reset()
 
@@ -258,6 +262,8 @@ class HandoverTask(PerceptionRules, SetDownSteps):
             return None
         self._grip_future = None
         result = fut.result()  # HardwareError propagates to the run loop (exit 3)
+        if self._grip_kind == "open":
+            self._open_width_m = result.width_m
         self.records.event("gripper_result", command=self._grip_kind, object=result.object_detected,
                            width_m=result.width_m)
         return result
@@ -367,8 +373,12 @@ class HandoverTask(PerceptionRules, SetDownSteps):
     async def _step_grasping(self, now: float, arm: ArmState) -> None:
         result = self._grip_done()
         if result is not None and self._grip_kind == "grasp":
-            # A gripper that says "object" with its fingers closed all the way holds nothing.
-            if result.object_detected and result.width_m >= MIN_HELD_WIDTH_M:
+            # A gripper that says "object" with its fingers closed all the way holds nothing; one
+            # whose fingers stopped where they opened cannot squeeze what it touches (an object as
+            # wide as the opening, or across a tilted line): it slipped out in the carry, or was
+            # pulled over at the release by pads that could open no wider (the 80 mm cup at 85-87 mm).
+            wedged = self._open_width_m is not None and result.width_m >= self._open_width_m - FULL_OPEN_MARGIN_M
+            if result.object_detected and result.width_m >= MIN_HELD_WIDTH_M and not wedged:
                 self._grasp_T = arm.T_base_tcp.copy()
                 tgt = self._last_target
                 low_z = lowest_object_z(tgt.object_points_base, tgt.hand_points_base) if tgt is not None else None
@@ -381,7 +391,9 @@ class HandoverTask(PerceptionRules, SetDownSteps):
                 await self._fire(Trigger.ABORT, reason=f"gripper closed on nothing {self.outcome.grasp_attempts} times")
                 return
             self._start_grip("open")
-            await self._fire(Trigger.GRASP_MISSED, reason=f"gripper closed on nothing (attempt {self.outcome.grasp_attempts})")
+            why = (f"the fingers stopped at {result.width_m * 1000:.0f} mm, where they had opened: nothing to squeeze"
+                   if result.object_detected and wedged else "gripper closed on nothing")
+            await self._fire(Trigger.GRASP_MISSED, reason=f"{why} (attempt {self.outcome.grasp_attempts})")
             return
         if self._time_in_state(now) > self.cfg.grasp_timeout_s and not self.gripper_busy:
             await self._fire(Trigger.ABORT, reason=f"grasp not reached within {self.cfg.grasp_timeout_s:.0f} s")

@@ -168,6 +168,22 @@ async def test_object_reported_with_the_fingers_closed_is_a_miss(tmp_path: Path)
     assert path[3:6] == ["grasping", "standoff", "grasping"]
 
 
+async def test_fingers_that_stopped_where_they_opened_are_a_miss(tmp_path: Path) -> None:
+    """A gripper that says "object" at its open width never squeezed it (the 80 mm cup caught
+    across a tilted line at 85-87 mm slipped out in the carry or was pulled over at the release):
+    retried, never carried. 84 mm on the same gripper is a grasp."""
+    class Wedged(FakeGripper):
+        def grasp(self):  # type: ignore[override]
+            res = super().grasp()
+            return type(res)(True, 0.085) if self.commands.count("grasp") == 1 else res
+
+    out, path, _, gripper, events = await run(tmp_path, still_person, gripper=Wedged(object_width_m=0.084))
+    assert out.outcome == "delivered" and out.grasp_attempts == 2
+    assert path[3:6] == ["grasping", "standoff", "grasping"]
+    missed = next(e["reason"] for e in events if e.get("trigger") == "grasp_missed")
+    assert "stopped at 85 mm, where they had opened" in missed
+
+
 async def test_withdrawn_object_makes_the_arm_back_off(tmp_path: Path) -> None:
     def script(t: float, i: int):
         p = OBJECT_P + np.array([max(0.0, t - 0.15) * 1.5, 0.0, 0.0])  # pulled away at 1.5 m/s
