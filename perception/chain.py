@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from core.types import GraspSet, HandoverTarget, Mat4, Observation, Reconstruction, StereoFrame, invert
 from perception.grasps import AntipodalPlanner, GraspSelector
@@ -82,6 +83,7 @@ class ChainPerceiver(Perceiver):
         self.stats = ChainStats()
         self._planned_for: Reconstruction | None = None
         self._grasps: GraspSet | None = None
+        self._hand_room_m: NDArray[np.float64] | None = None  # per grasp of _grasps (planner.hand_room_m)
         self._last_choice: tuple[Mat4, float, float] | None = None
         self.last_observation: Observation | None = None
 
@@ -102,6 +104,7 @@ class ChainPerceiver(Perceiver):
         self.selector.reset()
         self._planned_for = None
         self._grasps = None
+        self._hand_room_m = None
         self._last_choice = None
 
     def _invalid(self, frame: StereoFrame, reason: str, obs: Observation | None = None) -> HandoverTarget:
@@ -181,6 +184,8 @@ class ChainPerceiver(Perceiver):
                                     scores=np.append(plan.scores, score_last), widths_m=np.append(plan.widths_m, width_last),
                                     rejected_by_hand=plan.rejected_by_hand, reason=plan.reason)
             self._grasps = plan
+            # Wrist frame, like the grasps: it changes only with the plan, not with every frame.
+            self._hand_room_m = self.planner.hand_room_m(plan.T_wrist_grasp, kept.hand_points_wrist)
             self._planned_for = kept
             self.stats.plans += 1
         grasps = self._grasps
@@ -188,7 +193,7 @@ class ChainPerceiver(Perceiver):
             return self._invalid(frame, why or f"no grasp clear of the hand ({grasps.reason if grasps is not None else 'not planned'})",
                                  obs)
         # The grasps live in the wrist frame of the kept reconstruction; anchor them on the latest wrist.
-        sel = self.selector.select(grasps, obs.T_base_wrist, T_base_tcp, kept.hand_points_wrist)
+        sel = self.selector.select(grasps, obs.T_base_wrist, T_base_tcp, self._hand_room_m)
         if sel.choice is None:
             return self._invalid(frame, why or sel.reason, obs)
         c = sel.choice

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from core.types import GraspSet, Points
 from perception.config import GraspConfig
-from perception.grasps.frames import chunks, frames_from_axes, local_coordinates, points_in_box
+from perception.grasps.frames import box_distance_m, chunks, frames_from_axes, local_coordinates, points_in_box
 from perception.grasps.normals import estimate_normals
 
 logger = logging.getLogger(__name__)
@@ -124,6 +124,13 @@ class AntipodalPlanner:
         counts = points_in_box(T_wrist_grasp, _clean(hand_points_wrist), c.clearance_half_x_m, c.clearance_half_y_m,
                                c.clearance_z_min_m, c.clearance_z_max_m)
         return counts == 0
+
+    def hand_room_m(self, T_wrist_grasp: NDArray[np.float64], hand_points_wrist: Points) -> NDArray[np.float64]:
+        """Per grasp, the distance (m) from its clearance box to the nearest hand point (inf
+        without hand points): the selector's ``hand_distance_weight`` term."""
+        c = self.cfg
+        return box_distance_m(T_wrist_grasp, _clean(hand_points_wrist), c.clearance_half_x_m, c.clearance_half_y_m,
+                              c.clearance_z_min_m, c.clearance_z_max_m)
 
     def sample(self, object_points_wrist: Points, *, approach_hint_wrist: NDArray[np.float64] | None = None) -> Candidates:
         """Geometrically valid grasps on the object, best first (no hand filter).

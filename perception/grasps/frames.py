@@ -57,6 +57,15 @@ def local_coordinates(T_wrist_grasp: NDArray[np.float64], points_wrist: Points) 
     return out[0], out[1], out[2]
 
 
+def _local_chunks(T_wrist_grasp: NDArray[np.float64], points_wrist: Points) -> Iterator[tuple[slice, NDArray, NDArray, NDArray]]:
+    """(grasp slice, grasp-frame x, y, z) over ``chunks`` of the grasps; nothing without points or grasps."""
+    pts = np.asarray(points_wrist, dtype=np.float32).reshape(-1, 3)
+    if pts.shape[0] == 0 or T_wrist_grasp.shape[0] == 0:
+        return
+    for sl in chunks(pts.shape[0], T_wrist_grasp.shape[0]):
+        yield (sl, *local_coordinates(T_wrist_grasp[sl], pts))
+
+
 def points_in_box(
     T_wrist_grasp: NDArray[np.float64],
     points_wrist: Points,
@@ -66,13 +75,8 @@ def points_in_box(
     z_max_m: float,
 ) -> NDArray[np.int64]:
     """Number of points inside the grasp-frame box |x|<=hx, |y|<=hy, z_min<=z<=z_max, per grasp (M,)."""
-    m = T_wrist_grasp.shape[0]
-    counts = np.zeros(m, dtype=np.int64)
-    pts = np.asarray(points_wrist, dtype=np.float32).reshape(-1, 3)
-    if pts.shape[0] == 0 or m == 0:
-        return counts
-    for sl in chunks(pts.shape[0], m):
-        lx, ly, lz = local_coordinates(T_wrist_grasp[sl], pts)
+    counts = np.zeros(T_wrist_grasp.shape[0], dtype=np.int64)
+    for sl, lx, ly, lz in _local_chunks(T_wrist_grasp, points_wrist):
         inside = (np.abs(lx) <= half_x_m) & (np.abs(ly) <= half_y_m) & (lz >= z_min_m) & (lz <= z_max_m)
         counts[sl] = np.count_nonzero(inside, axis=0)
     return counts
@@ -88,14 +92,9 @@ def box_distance_m(
 ) -> NDArray[np.float64]:
     """Distance (m) from the grasp-frame box of ``points_in_box`` to the nearest point, per grasp
     (M,): 0 with a point inside, inf without points."""
-    m = T_wrist_grasp.shape[0]
-    out = np.full(m, np.inf)
-    pts = np.asarray(points_wrist, dtype=np.float32).reshape(-1, 3)
-    if pts.shape[0] == 0 or m == 0:
-        return out
+    out = np.full(T_wrist_grasp.shape[0], np.inf)
     cz, hz = (z_min_m + z_max_m) / 2.0, (z_max_m - z_min_m) / 2.0
-    for sl in chunks(pts.shape[0], m):
-        lx, ly, lz = local_coordinates(T_wrist_grasp[sl], pts)
+    for sl, lx, ly, lz in _local_chunks(T_wrist_grasp, points_wrist):
         ex = np.maximum(np.abs(lx) - half_x_m, 0.0)
         ey = np.maximum(np.abs(ly) - half_y_m, 0.0)
         ez = np.maximum(np.abs(lz - cz) - hz, 0.0)

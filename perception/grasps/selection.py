@@ -17,7 +17,7 @@ from core.geometry import standoff_pose
 from core.types import GraspSet, Mat4
 from perception.config import GraspConfig
 from perception.geometry_utils import is_rigid
-from perception.grasps.frames import FLIP_Z, box_distance_m, grasps_in_base, rotation_angles
+from perception.grasps.frames import FLIP_Z, grasps_in_base, rotation_angles
 
 logger = logging.getLogger(__name__)
 
@@ -82,11 +82,12 @@ class GraspSelector:
         self._last_T_wrist_grasp = None
 
     def select(self, grasps: GraspSet, T_base_wrist: Mat4, T_base_gripper: Mat4,
-               hand_points_wrist: NDArray[np.float64] | None = None) -> SelectionResult:
+               hand_room_m: NDArray[np.float64] | None = None) -> SelectionResult:
         """The grasp to act on now, or no choice with a reason. Blocks only for ``reachable`` calls.
 
-        With ``hand_points_wrist`` (the reconstruction's hand, wrist frame) a grasp whose clearance
-        box lies farther from the hand costs less (``hand_distance_weight``, up to ``hand_distance_cap_m``)."""
+        With ``hand_room_m`` (per grasp, its clearance box's distance to the hand: the planner's
+        ``hand_room_m``, computed once per plan) a grasp farther from the hand costs less
+        (``hand_distance_weight``, up to ``hand_distance_cap_m``)."""
         if len(grasps) == 0:
             return SelectionResult(None, grasps.reason or "no grasp candidates")
         if not is_rigid(T_base_wrist):
@@ -100,11 +101,10 @@ class GraspSelector:
         T_base = grasps_in_base(T_base_wrist, T_wrist)
         cost = (np.linalg.norm(T_base[:, :3, 3] - T_base_gripper[:3, 3], axis=1)
                 + c.rotation_weight_m_per_rad * rotation_angles(T_base_gripper[:3, :3], T_base[:, :3, :3]))
-        if hand_points_wrist is not None and len(hand_points_wrist) and c.hand_distance_weight > 0:
+        if hand_room_m is not None and c.hand_distance_weight > 0:
             # The clearance box (the open gripper's sweep) is the same for both flips of a grasp.
-            d_m = box_distance_m(grasps.T_wrist_grasp, hand_points_wrist, c.clearance_half_x_m, c.clearance_half_y_m,
-                                 c.clearance_z_min_m, c.clearance_z_max_m)
-            cost = cost - c.hand_distance_weight * np.tile(np.minimum(d_m, c.hand_distance_cap_m), 2)
+            room = np.minimum(np.asarray(hand_room_m, dtype=np.float64).reshape(n), c.hand_distance_cap_m)
+            cost = cost - c.hand_distance_weight * np.tile(room, 2)
         if c.score_weight_m > 0:
             cost = cost + c.score_weight_m * np.tile(float(np.max(grasps.scores)) - grasps.scores, 2)
         T_standoff = standoff_pose(T_base, self.standoff_m)

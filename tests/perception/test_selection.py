@@ -8,7 +8,7 @@ import pytest
 from core.geometry import pose_distance
 from core.types import GraspSet
 from perception.config import GraspConfig, VisualHullConfig
-from perception.grasps import FLIP_Z, GraspSelector, grasps_in_base
+from perception.grasps import FLIP_Z, AntipodalPlanner, GraspSelector, grasps_in_base
 from tests.perception.synthetic import pose
 
 CFG = GraspConfig()
@@ -65,6 +65,11 @@ def test_hysteresis_keeps_the_choice_on_small_changes() -> None:
     assert sel.select(gs, T_BASE_WRIST, _gripper_at(gs, 0, (0.055, 0.0, 0.0))).choice.index == 1
 
 
+def _room(gs: GraspSet, hand: np.ndarray) -> np.ndarray:
+    """What the chain hands the selector once per plan: each grasp's clearance box to the hand."""
+    return AntipodalPlanner(CFG).hand_room_m(gs.T_wrist_grasp, hand)
+
+
 def test_a_grasp_farther_from_the_hand_wins_over_a_slightly_nearer_one() -> None:
     # Two side grasps 3 cm apart across the fingers (grasp y); the hand lies beside grasp 0's
     # clearance box, 5 mm out. The gripper is 1 cm nearer grasp 0.
@@ -72,12 +77,12 @@ def test_a_grasp_farther_from_the_hand_wins_over_a_slightly_nearer_one() -> None
     hand = gs.T_wrist_grasp[0][:3, :3] @ np.array([0.0, CFG.clearance_half_y_m + 0.005, -0.05]) + gs.T_wrist_grasp[0][:3, 3]
     gripper = _gripper_at(gs, 0, (0.0, 0.01, 0.0))
     assert GraspSelector(CFG.model_copy(update={"hand_distance_weight": 0.0})).select(
-        gs, T_BASE_WRIST, gripper, hand[None]).choice.index == 0  # nearest only
-    res = GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, hand[None])
+        gs, T_BASE_WRIST, gripper, _room(gs, hand[None])).choice.index == 0  # nearest only
+    res = GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, _room(gs, hand[None]))
     assert res.choice.index == 1  # 3 cm more room from the hand outweighs 3 cm more travel at weight 2
     # Beyond hand_distance_cap_m of room both count the same: the nearer grasp again.
     far = hand + np.array([0.0, 0.3, 0.0])
-    assert GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, far[None]).choice.index == 0
+    assert GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, _room(gs, far[None])).choice.index == 0
 
 
 def test_room_from_the_hand_does_not_buy_a_much_worse_scored_grasp() -> None:
@@ -88,8 +93,8 @@ def test_room_from_the_hand_does_not_buy_a_much_worse_scored_grasp() -> None:
     hand = gs.T_wrist_grasp[0][:3, :3] @ np.array([0.0, CFG.clearance_half_y_m + 0.039, -0.05]) + gs.T_wrist_grasp[0][:3, 3]
     gripper = _gripper_at(gs, 0, (0.0, -0.0085, 0.0))
     assert GraspSelector(CFG.model_copy(update={"score_weight_m": 0.0})).select(
-        gs, T_BASE_WRIST, gripper, hand[None]).choice.index == 1  # room alone: the poorer grasp
-    assert GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, hand[None]).choice.index == 0
+        gs, T_BASE_WRIST, gripper, _room(gs, hand[None])).choice.index == 1  # room alone: the poorer grasp
+    assert GraspSelector(CFG).select(gs, T_BASE_WRIST, gripper, _room(gs, hand[None])).choice.index == 0
 
 
 def test_the_flip_nearer_the_gripper_orientation_is_chosen() -> None:
