@@ -201,6 +201,8 @@ perception:
     hand_distance_weight: 2.0    # ... and a metre between the clearance box and the hand, up to the cap, counts as this many metres less travel (-)
     hand_distance_cap_m: 0.05    # ... up to this (m; larger steered to tilted grasps across a cup)
     score_weight_m: 0.1          # ... and a planner score 1 below the best counts as this much more travel (m)
+    velocity_window_s: 0.25      # the grasp's velocity (the grasp approach moves the pose seen on by it): fit to the wrist poses of this window (s; 0: none)
+    velocity_max_mps: 1.0        # ... clipped to this speed (m/s)
 
 robot:
   type: ur_rtde                  # ur_rtde | sim
@@ -268,6 +270,7 @@ safety:
   hand_points_max_age_s: 1.0     # hand points older than this are reported stale (kept in use) (s)
   near_hand_speed_mps: 0.05      # the grasp pose creeps in at this speed inside hand_stop_m (m/s)
   hand_brake_decel_mps2: 1.0     # outside the zone, be able to brake to the zone's speed at this (m/s^2)
+  hand_max_speed_mps: 2.0        # the hand's measured approach counts up to this (m/s; ISO 13855's hand speed)
   tracking_error_m: 0.15         # measured TCP this far from the command ... (m)
   tracking_error_time_s: 0.5     # ... for this long: the arm is not following, hold (s)
 

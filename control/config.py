@@ -125,6 +125,9 @@ class SafetyConfig(Section):
     # A motion receding from the hand may go as fast as braking at max_accel_mps2 itself allows
     # (control.hand_zone), so it can still brake in time should it turn toward the hand.
     hand_brake_decel_mps2: float = Field(default=1.0, gt=0, le=10)
+    # The hand's approach toward the arm, measured between its point sets, counts up to this
+    # speed (ISO 13855's hand speed, 2 m/s): the zone takes that much more way off the distance.
+    hand_max_speed_mps: float = Field(default=2.0, ge=0, le=5)
     # Measured TCP more than this from the command for longer than tracking_error_time_s: the arm
     # is not following (servo commands report success as soon as they are sent), so hold. The
     # margin covers the servo lookahead lag (0.6 m/s x 0.2 s = 0.12 m).

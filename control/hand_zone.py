@@ -2,7 +2,9 @@
 
 Pure computation on the control thread's own values (no lock, no robot): ``HandZone.cap_mps`` is
 called once per cycle by ``control.servo.ServoArm`` with the commanded motion and the newest hand
-points, and reports what it did through the arm's ``EventLog``.
+points, and reports what it did through the arm's ``EventLog``. The distance it brakes on is the
+one left once the hand's own approach is taken off (speed and separation monitoring, ISO/TS 15066:
+the separation shrinks by the person's speed too, over the time the arm needs to stop).
 """
 
 from __future__ import annotations
@@ -57,6 +59,24 @@ class HandZone:
         self._scfg = safety_cfg
         self.dt_s = dt_s
         self._events = events
+        self._last_hand: HandPoints | None = None
+        # How fast (m/s, >= 0) the hand came toward the arm between its last two point sets.
+        self.hand_approach_mps = 0.0
+
+    def _update_approach(self, hand: HandPoints, p_m: NDArray[np.float64]) -> None:
+        """On a new hand point set: the rate at which the hand's nearest surface came toward the
+        point ``p_m`` since the set before, both distances from the same point so that the arm's
+        own motion drops out. Clipped to [0, ``hand_max_speed_mps``]: a receding hand gives no room
+        (it may turn), and a jump of a rebuilt hand surface is not a hand faster than a person's."""
+        prev = self._last_hand
+        if prev is hand:
+            return
+        self._last_hand = hand
+        if prev is None or hand.stamp_s <= prev.stamp_s:
+            return
+        rate = (nearest_distance_m(p_m, prev.points_base) - nearest_distance_m(p_m, hand.points_base)) \
+            / (hand.stamp_s - prev.stamp_s)
+        self.hand_approach_mps = min(max(0.0, rate), self._scfg.hand_max_speed_mps) if np.isfinite(rate) else 0.0
 
     def reaction_time_s(self, v_mps: NDArray[np.float64], a_mps2: NDArray[np.float64]) -> float:
         """Time (s) before a full deceleration takes hold from the commanded motion: the jerk ramp
@@ -84,7 +104,9 @@ class HandZone:
         """The TCP speed cap (m/s, at most ``top_mps``) for the commanded motion at ``p_cmd``.
 
         Distance from the commanded TCP, less the way it goes before a deceleration can start
-        (``reaction_time_s``); outside the zone the cap is the speed that can still brake to the
+        (``reaction_time_s``) and less the way the hand comes toward it (``hand_approach_mps``)
+        from when its points were seen until the arm could have stopped at ``max_accel_mps2``;
+        outside the zone the cap is the speed that can still brake to the
         zone's speed at its edge (at ``hand_brake_decel_mps2``; a move receding from the hand, at
         the arm's own ``max_accel_mps2``). The motion's own top speed is the ceiling. ``p_target``
         is the motion's target (None while braking): a move away from the hand keeps the zone's speed.
@@ -92,8 +114,16 @@ class HandZone:
         if hand is None:
             return top_mps
         scfg = self._scfg
+        self._update_approach(hand, p_cmd)
         d = nearest_distance_m(p_cmd, hand.points_base)
-        d_eff = d - float(np.linalg.norm(v_cmd)) * self.reaction_time_s(v_cmd, a_cmd)
+        speed = float(np.linalg.norm(v_cmd))
+        t_react_s = self.reaction_time_s(v_cmd, a_cmd)
+        age_s = now_s - hand.stamp_s
+        # The hand seen age_s ago has come on since, and keeps coming while the arm reacts and
+        # brakes: without this a hand reaching in at 0.4 m/s met an arm still heading for the
+        # standoff at 0.37 m/s, and the pad came within 9 mm of a finger (bench seed 0, trial 8).
+        hand_way_m = self.hand_approach_mps * (max(0.0, age_s) + t_react_s + speed / self._lim.max_accel_mps2)
+        d_eff = d - speed * t_react_s - hand_way_m
         cap = hand_speed_cap_mps(
             d_eff,
             max_speed_mps=top_mps,
@@ -126,7 +156,6 @@ class HandZone:
             cap = min(scfg.hand_slow_speed_mps, top_mps)
             self._events.add("hand_retreat", f"retreating from the hand at up to {cap:.3f} m/s, {d:.3f} m from it",
                              {"cap_mps": cap, "distance_m": d})
-        age_s = now_s - hand.stamp_s
         if age_s > scfg.hand_points_max_age_s:
             # Old points say where the hand was, not where it is: it may have followed the
             # arm. Nowhere faster than the zone's speed until the hand is seen again (the
@@ -139,6 +168,7 @@ class HandZone:
                 {"age_s": age_s, "cap_mps": cap},
             )
         elif cap < top_mps:
-            self._events.add("hand_speed_cap", f"TCP speed capped to {cap:.3f} m/s, {d:.3f} m from the hand",
-                             {"cap_mps": cap, "distance_m": d})
+            self._events.add("hand_speed_cap", f"TCP speed capped to {cap:.3f} m/s, {d:.3f} m from the hand"
+                             + (f" coming at {self.hand_approach_mps:.2f} m/s" if self.hand_approach_mps > 0 else ""),
+                             {"cap_mps": cap, "distance_m": d, "hand_approach_mps": self.hand_approach_mps})
         return cap

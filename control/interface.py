@@ -139,6 +139,11 @@ class Gripper(ABC):
     def width_m(self) -> float:
         """Current opening in metres."""
 
+    def closing_speed_mps(self) -> float | None:
+        """How fast the opening shrinks while the fingers close freely (m/s), from the
+        configuration; None when unknown. Never blocks."""
+        return None
+
     @abstractmethod
     def close(self) -> None:
         """Release the connection. Idempotent; never raises."""

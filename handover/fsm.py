@@ -58,6 +58,9 @@ MIN_BACKOUT_M = 0.005
 # A grasp whose fingers stopped within this of where they had opened moved them by less than a
 # 2F-85 position count (0.33 mm) past the open pads: they never closed on the object.
 FULL_OPEN_MARGIN_M = 0.0005
+# The fingers may always start to close this near the grasp pose (m): the arm tracks a still grasp
+# to a fraction of it.
+CLOSE_TOL_MIN_M = 0.002
 # The arm's state goes into the events at this period (the timeline plot of the records).
 ARM_SAMPLE_PERIOD_S = 0.1
 
@@ -103,6 +106,7 @@ class HandoverTask(PerceptionRules, SetDownSteps):
         self.cfg = cfg
         self.arm = arm
         self.gripper = gripper
+        self._closing_speed_mps = gripper.closing_speed_mps()
         self.targets = targets
         self.records = records
         self.clock = clock
@@ -243,9 +247,39 @@ class HandoverTask(PerceptionRules, SetDownSteps):
 
     def _track(self, T: Mat4, tgt: HandoverTarget, *, near_hand_ok: bool = False) -> Mat4:
         """Follow a pose of the newest perception result (refreshed every tick; the watchdog
-        stops the arm when the refreshes stop); returns the pose accepted."""
-        return self.arm.move(Motion(T, stamp_s=tgt.t_s, v_base_mps=tgt.v_base_mps, tracking=True,
-                                    near_hand_ok=near_hand_ok))
+        stops the arm when the refreshes stop); returns the pose accepted.
+
+        Without the target's velocity: the arm heads for the pose it is given. Measured in the
+        benchmark (seed 0), following the grasp point's velocity made the approach wait on a hand
+        still reaching in (0.2-0.7 s more) and, with the grasp approach's funnel, gave a swaying cup
+        no faster or safer grasp; the grasp approach moves its pose on by the velocity instead
+        (``_moved_on``)."""
+        return self.arm.move(Motion(T, stamp_s=tgt.t_s, tracking=True, near_hand_ok=near_hand_ok))
+
+    def _close_tol_m(self, width_m: float | None, arm_speed_mps: float) -> float:
+        """How far short of the grasp pose the fingers may start to close (m): the way the arm still
+        goes, at its present speed, while the open fingers travel to an object ``width_m`` wide;
+        at most ``task.grasp_pos_tol_m``, at least ``CLOSE_TOL_MIN_M``. Fingers that touch before
+        the arm arrives squeeze the near side of a round object and push it out ahead: the 80 mm
+        cup, touched at once from 85 mm, was clamped 8-34 mm short of its axis, pressed against
+        the person's hand with 300-1600 N, and shot out of the fingers when they let go. Without
+        the gripper's closing speed, the grasp's width or the fingers' opening:
+        ``grasp_pos_tol_m``."""
+        speed = self._closing_speed_mps
+        if speed is None or speed <= 0 or width_m is None or self._open_width_m is None:
+            return self.cfg.grasp_pos_tol_m
+        touch_s = max(0.0, self._open_width_m - width_m) / speed
+        return min(self.cfg.grasp_pos_tol_m, max(CLOSE_TOL_MIN_M, max(0.0, arm_speed_mps) * touch_s))
+
+    def _moved_on(self, T: Mat4, tgt: HandoverTarget, now: float) -> Mat4:
+        """``T`` of the result ``tgt`` moved on by the target's velocity to ``now`` (at most
+        ``target_max_age_s`` of it): where a swaying object is, not where it was a perception
+        latency ago (about 0.1 s, 7 mm of the sim's sway, enough to close one pad onto the cup first)."""
+        if tgt.v_base_mps is None:
+            return T
+        out = T.copy()
+        out[:3, 3] = T[:3, 3] + np.asarray(tgt.v_base_mps) * min(max(now - tgt.t_s, 0.0), self.cfg.target_max_age_s)
+        return out
 
     # ----------------------------------------------------------------------------- gripper
     def _start_grip(self, kind: str) -> None:
@@ -408,12 +442,14 @@ class HandoverTask(PerceptionRules, SetDownSteps):
         if tgt is None or tgt.T_base_grasp is None:
             return
         # Closed loop: the grasp follows the hand with every perception result until the fingers close.
-        self._track(tgt.T_base_grasp, tgt, near_hand_ok=True)
-        if not self.gripper_busy and self._near(arm.T_base_tcp, tgt.T_base_grasp, self.cfg.grasp_pos_tol_m,
+        T_grasp = self._moved_on(tgt.T_base_grasp, tgt, now)
+        self._track(T_grasp, tgt, near_hand_ok=True)
+        if not self.gripper_busy and self._near(arm.T_base_tcp, T_grasp, self._close_tol_m(tgt.width_m, arm.tcp_speed_mps),
                                                  self.cfg.grasp_rot_tol_rad):
             self.outcome.grasp_attempts += 1
-            # The last grasp pose, not tracked: the arm finishes the last few mm and stays there.
-            self._fingers_at_T = self.arm.move(Motion(tgt.T_base_grasp, stamp_s=tgt.t_s, near_hand_ok=True))
+            # The last grasp pose, where it is now, not tracked: the arm finishes the last few mm
+            # and stays there.
+            self._fingers_at_T = self.arm.move(Motion(T_grasp, stamp_s=now, near_hand_ok=True))
             self._start_grip("grasp")
 
     async def _arrived(self, now: float, arm: ArmState, *, settle: bool = True, pos_tol_m: float | None = None) -> bool:

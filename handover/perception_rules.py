@@ -89,12 +89,10 @@ class PerceptionRules:
         return (tgt if tgt.T_base_grasp is not None and tgt.T_base_standoff is not None else None), True
 
     def _update_speed(self, tgt: HandoverTarget) -> None:
-        """The target speed of the "stable" rule from this result's grasp pose (or its own
-        velocity); the caller has checked that it carries a grasp."""
-        if tgt.v_base_mps is not None:
-            self._speed_mps = float(np.linalg.norm(tgt.v_base_mps))
-        else:
-            self._speed_mps = self._grasp_path.update(tgt.t_s, tgt.T_base_grasp[:3, 3])
+        """The target speed of the "stable" rule from this result's grasp pose; the caller has
+        checked that it carries a grasp. The path's length, not the target's velocity: a swaying
+        cup's velocity passes through zero at each turn, its path does not."""
+        self._speed_mps = self._grasp_path.update(tgt.t_s, tgt.T_base_grasp[:3, 3])
 
     async def _tracked_target(self, now: float) -> HandoverTarget | None:
         """The target to act on in a tracking state, or None after holding/aborting as the rules say."""

@@ -3,7 +3,8 @@
 One ``ChainPerceiver`` runs on the perception worker thread. Grasps are planned in the wrist frame
 only when the kept reconstruction changes, and re-anchored on the latest wrist pose every frame
 (T_base_grasp = T_base_wrist T_wrist_grasp), so the selected grasp follows the hand between
-reconstructions. The result is stamped with the frame's capture time. With
+reconstructions. The result is stamped with the frame's capture time and carries the grasp
+point's velocity from the recent wrist poses (``perception.wrist_track``). With
 ``perception.reconstruction.background`` the reconstruction runs on a thread of its own
 (``perception/reconstruction/background.py``) and every frame still gets a target at once.
 """
@@ -25,6 +26,7 @@ from perception.config import PerceptionConfig
 from perception.pipeline import Perceiver
 from perception.reconstruction import ReconstructionTracker, Reconstructor, make_reconstructor
 from perception.reconstruction.background import BackgroundReconstruction
+from perception.wrist_track import WristTrack
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +88,8 @@ class ChainPerceiver(Perceiver):
         self._hand_room_m: NDArray[np.float64] | None = None  # per grasp of _grasps (planner.hand_room_m)
         self._last_choice: tuple[Mat4, float, float] | None = None
         self.last_observation: Observation | None = None
+        # The grasp moves with the wrist: its velocity comes from the wrist poses (config: grasps).
+        self.wrist_track = WristTrack(planner.cfg.velocity_window_s, planner.cfg.velocity_max_mps)
 
     @classmethod
     def from_config(cls, cfg: ChainSettings, observer: Observer,
@@ -106,6 +110,7 @@ class ChainPerceiver(Perceiver):
         self._grasps = None
         self._hand_room_m = None
         self._last_choice = None
+        self.wrist_track.reset()
 
     def _invalid(self, frame: StereoFrame, reason: str, obs: Observation | None = None) -> HandoverTarget:
         # Nothing to act on, but where the hand is still counts for the arm's hand zone: the kept
@@ -152,6 +157,7 @@ class ChainPerceiver(Perceiver):
             self.stats.valid_observations += 1
         if obs.T_base_wrist is None:
             return self._invalid(frame, why or "no wrist pose", obs)
+        self.wrist_track.add(frame.t_s, obs.T_base_wrist)
         kept = self._reconstruct(frame, obs)
         if kept is None:
             return self._invalid(frame, why or "no reconstruction kept yet", obs)
@@ -205,5 +211,5 @@ class ChainPerceiver(Perceiver):
             T_base_standoff=c.T_base_standoff, width_m=c.width_m, T_base_wrist=obs.T_base_wrist,
             object_centroid_base=obs.object_centroid_base, hand_points_base=kept.hand_points_wrist @ R.T + t,
             object_points_base=kept.object_points_wrist @ R.T + t, quality=kept.quality,
-            centroid_checked=obs.valid,
+            centroid_checked=obs.valid, v_base_mps=self.wrist_track.velocity_mps(c.T_wrist_grasp[:3, 3]),
         )

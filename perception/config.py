@@ -445,6 +445,12 @@ class GraspConfig(Section):
     # scored 0.25 over one scored 0.59 that had 39 mm of room already: tilted across the 80 mm
     # cup, 84 mm between the pads, and the cup fell over at the release. 0: scores unused.
     score_weight_m: float = Field(default=0.1, ge=0, le=1.0)
+    # The chosen grasp's velocity (HandoverTarget.v_base_mps): a least-squares fit to the wrist
+    # poses of this window (s; 0: none). The grasp approach moves the pose seen on by it to now,
+    # so the fingers close where a swaying cup is, not where it was a perception latency ago.
+    velocity_window_s: float = Field(default=0.25, ge=0, le=2.0)
+    # ... clipped to this speed (m/s): faster is a wrong wrist pose, not a person.
+    velocity_max_mps: float = Field(default=1.0, gt=0, le=5.0)
 
     @model_validator(mode="after")
     def _geometry(self) -> "GraspConfig":

@@ -102,6 +102,9 @@ class MujocoGripper(Gripper):
     def width_m(self) -> float:
         return self.world.gripper_motion()[0]
 
+    def closing_speed_mps(self) -> float:
+        return self.cfg.stroke_m / self.cfg.sim_stroke_time_s
+
     def _move(self, close: bool) -> GripResult:
         if not self._active:
             raise HardwareError("The simulated gripper was asked to move before activate(): activate it first.")

@@ -107,10 +107,11 @@ class FakeGripper(Gripper):
     """Closes in ``stroke_s``; ``holds`` says whether it finds an object each time it closes."""
 
     def __init__(self, *, holds: Callable[[], bool] = lambda: True, stroke_s: float = 0.05,
-                 object_width_m: float = 0.07) -> None:
+                 object_width_m: float = 0.07, closing_speed_mps: float | None = None) -> None:
         self.holds = holds
         self.stroke_s = stroke_s
         self.object_width_m = object_width_m
+        self._closing_speed_mps = closing_speed_mps
         self._width = 0.085
         self.commands: list[str] = []
         self.fault_on_grasp = False
@@ -136,6 +137,9 @@ class FakeGripper(Gripper):
 
     def width_m(self) -> float:
         return self._width
+
+    def closing_speed_mps(self) -> float | None:
+        return self._closing_speed_mps
 
     def close(self) -> None:
         self.commands.append("close")

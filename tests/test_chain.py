@@ -133,3 +133,38 @@ def test_a_background_reconstruction_never_holds_up_a_target() -> None:
     chain.reset()
     tgt = chain.process(scene.frame, tcp)
     assert tgt.T_base_grasp is None and "no reconstruction kept yet" in tgt.reason
+
+
+def test_the_target_carries_the_grasp_points_velocity_from_the_wrist_poses() -> None:
+    """A hand reaching in at 0.4 m/s while turning: the target's velocity is that of the grasp
+    point, from the wrist poses of the window (nothing after one frame; none with a window of 0)."""
+    scene = make_scene()
+    obs = dataclasses.replace(scene.obs, object_centroid_base=scene.T_base_wrist[:3, 3])
+    observer = ReplayObserver(obs)
+    perception = {"reconstruction": {"keep_quality": 100.0, "background": False}, **TOP}
+    tcp = gripper_facing(scene.T_base_wrist[:3, 3])
+    v_mps, w_rps = np.array([-0.4, 0.05, 0.0]), 0.5  # toward the robot, and turning about base z
+
+    def run(window_s: float) -> list:
+        grasps = {**TOP["grasps"], "velocity_window_s": window_s}
+        chain = ChainPerceiver.from_config(HandoverConfig.model_validate({"perception": {**perception, "grasps": grasps}}), observer)
+        out = []
+        for k in range(6):
+            t = 10.0 + 0.1 * k
+            T = DEFAULT_T_BASE_WRIST.copy()
+            c, s = np.cos(w_rps * 0.1 * k), np.sin(w_rps * 0.1 * k)
+            T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ T[:3, :3]
+            T[:3, 3] += v_mps * 0.1 * k
+            observer.obs = dataclasses.replace(obs, T_base_wrist=T, views=tuple(dataclasses.replace(v, T_base_wrist=T) for v in obs.views))
+            out.append(chain.process(dataclasses.replace(scene.frame, t_s=t, index=k), tcp))
+        return out
+
+    tgts = run(0.25)
+    assert all(t.valid for t in tgts)
+    assert tgts[0].v_base_mps is None  # one pose is no motion yet
+    for prev, now in zip(tgts[2:-1], tgts[3:]):
+        # The grasp point's own path (its finite difference), not the wrist's: the turn moves it too.
+        path_v = (now.T_base_grasp[:3, 3] - prev.T_base_grasp[:3, 3]) / 0.1
+        assert np.allclose(now.v_base_mps, path_v, atol=0.02)
+        assert not np.allclose(now.v_base_mps, v_mps, atol=0.005)
+    assert all(t.v_base_mps is None for t in run(0.0))

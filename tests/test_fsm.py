@@ -331,6 +331,58 @@ async def test_an_unstable_target_still_stops_the_arm_at_the_standoff(tmp_path: 
     assert float(np.linalg.norm(_tcp_at_first_grasp_setpoint(arm) - standoff_p)) <= TaskConfig().reach_pos_tol_m
 
 
+async def test_the_fingers_close_where_a_drifting_object_is_not_where_it_was_seen(tmp_path: Path) -> None:
+    """A cup drifting sideways at 6 cm/s, each result 0.15 s old when it arrives: the close's pose
+    is the seen grasp moved on by the target's velocity to the moment of the close (the seen one
+    lags 9 mm behind, enough to close one pad on the cup first). Without a velocity: the seen one."""
+    v_mps, latency_s = np.array([0.0, 0.06, 0.0]), 0.15
+    t0 = time.monotonic()
+
+    def where(t_abs: float) -> np.ndarray:
+        return OBJECT_P + v_mps * (t_abs - t0)
+
+    def drifting(with_velocity: bool):
+        def script(t: float, i: int) -> HandoverTarget:
+            seen = time.monotonic() - latency_s
+            tgt = side_grasp_target(where(seen), t_s=seen, frame_index=i)
+            return dataclasses.replace(tgt, v_base_mps=v_mps if with_velocity else None)
+        return script
+
+    for with_velocity in (True, False):
+        out, _, arm, _, _ = await run(tmp_path / str(with_velocity), drifting(with_velocity), target_max_age_s=0.3)
+        assert out.outcome == "delivered", out
+        close = next(m for m in arm.motions if m.near_hand_ok and not m.tracking)
+        off_m = float(np.linalg.norm(close.T_base_tcp[:3, 3] - where(close.stamp_s)))
+        if with_velocity:
+            assert off_m < 0.002, off_m
+        else:
+            assert off_m == pytest.approx(0.06 * latency_s, abs=0.003)
+
+
+@pytest.mark.parametrize("width_m", [0.083, 0.04])
+async def test_the_fingers_start_to_close_only_as_far_short_as_they_take_to_reach_the_object(
+        tmp_path: Path, width_m: float) -> None:
+    """An 83 mm cup in fingers open to 85 mm is touched 0.014 s after they start (0.14 m/s): an arm
+    coming in at 0.3 m/s starts the close within 4.3 mm of the grasp, not grasp_pos_tol_m short
+    (the pads clamp it short of its axis and push it out); a 40 mm one leaves the whole tolerance."""
+    arm = PoseAtMoveArm(pose_from_vector(TaskConfig().home_pose), speed_mps=0.3)
+    gripper = FakeGripper(closing_speed_mps=0.14)
+
+    def script(t: float, i: int) -> HandoverTarget:
+        return dataclasses.replace(still_person(t, i), width_m=width_m)
+
+    out, _, arm, _, _ = await run(tmp_path, script, arm=arm, gripper=gripper, move_timeout_s=10.0)
+    assert out.outcome == "delivered", out
+    close = next(i for i, m in enumerate(arm.motions) if m.near_hand_ok and not m.tracking)
+    short_m = float(np.linalg.norm(arm.tcp_at_move[close] - OBJECT_P))
+    tol_m = min(TaskConfig().grasp_pos_tol_m, 0.3 * (0.085 - width_m) / 0.14)
+    assert short_m <= tol_m + 0.3 * 0.01 + 1e-6, short_m  # plus a tick of travel
+    if width_m == 0.04:
+        assert short_m > tol_m - 0.3 * 0.01
+    else:
+        assert short_m < 0.5 * TaskConfig().grasp_pos_tol_m
+
+
 def test_the_stable_rule_sees_a_stop_within_its_window_and_never_a_sway_as_still() -> None:
     """At the cameras' 10 Hz: a hand that stops reads still within SPEED_WINDOW_S (the average it
     replaced lagged 0.2-0.3 s, and the standoff's timer counted the lag again), a 2 Hz sway never

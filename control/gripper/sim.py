@@ -37,6 +37,9 @@ class SimGripper(Gripper):
         self._w0 = self._w1 = cfg.stroke_m
         self._t0 = self._t1 = clock()
 
+    def closing_speed_mps(self) -> float:
+        return self.cfg.stroke_m / self.cfg.sim_stroke_time_s
+
     def activate(self) -> None:
         self._active = True
 

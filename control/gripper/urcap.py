@@ -87,6 +87,11 @@ class RobotiqURCapGripper(Gripper):
         self._lock = threading.RLock()  # one request and its reply
         self._op_lock = threading.Lock()  # one multi-exchange operation (activate, open, grasp)
 
+    def closing_speed_mps(self) -> float:
+        """The 2F-85's closing speed at the ``speed`` register: its manual gives 20 mm/s at 0 and
+        150 mm/s at 255, taken as linear in between."""
+        return 0.020 + (0.150 - 0.020) * self.cfg.speed / 255.0
+
     # -- protocol -----------------------------------------------------------------------------
     def _connect(self) -> socket.socket:
         if self._sock is None:

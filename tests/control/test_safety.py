@@ -142,3 +142,45 @@ def test_outside_the_zone_a_motion_that_does_not_close_on_the_hand_may_brake_at_
     assert cap([0.08, 0.5, 0.0]) == pytest.approx(hand_speed_cap_mps(
         0.08, max_speed_mps=1.0, slow_zone_m=scfg.hand_slow_zone_m, slow_speed_mps=scfg.hand_slow_speed_mps,
         stop_m=scfg.hand_stop_m))
+
+
+def test_a_hand_coming_at_the_arm_takes_its_way_off_the_distance() -> None:
+    """Speed and separation monitoring: between two point sets the hand came 4 cm toward the arm
+    in 0.1 s, so the zone takes 0.4 m/s times (points' age + reaction + stop at max_accel) off the
+    distance; a hand moving away, or along, gives no room; a jump is clipped to a hand's speed."""
+    from control.config import MotionLimits, SafetyConfig
+    from control.hand_zone import HandPoints, HandZone
+
+    lim, scfg = MotionLimits(), SafetyConfig()
+    still = np.zeros(3)
+    p = np.array([0.30, 0.0, 0.0])
+
+    def zone_after(x_before: float, x_now: float, *, v=still, now_s: float = 0.1) -> tuple[float, HandZone]:
+        zone = HandZone(lim, scfg, 0.008, EventLog(1.0, lambda: 0.0))
+        caps = []
+        for x, stamp, now in ((x_before, 0.0, 0.0), (x_now, 0.1, now_s)):
+            caps.append(zone.cap_mps(HandPoints(np.array([[x, 0.0, 0.0]]), stamp_s=stamp), p_cmd=p, v_cmd=v,
+                                     a_cmd=still, p_target=None, near_hand_ok=False, top_mps=1.0, now_s=now))
+        return caps[-1], zone
+
+    def curve(d: float) -> float:
+        return hand_speed_cap_mps(d, max_speed_mps=1.0, slow_zone_m=scfg.hand_slow_zone_m, slow_speed_mps=scfg.hand_slow_speed_mps,
+                                  stop_m=scfg.hand_stop_m, brake_decel_mps2=scfg.hand_brake_decel_mps2)
+
+    static, zone = zone_after(0.04, 0.04)
+    assert zone.hand_approach_mps == 0.0
+    t_react = zone.reaction_time_s(still, still)
+    assert static == pytest.approx(curve(0.26 - 0.0))  # an arm at rest has no way to go before it brakes
+    coming, zone = zone_after(0.0, 0.04, now_s=0.15)  # seen 0.05 s ago
+    assert zone.hand_approach_mps == pytest.approx(0.4)
+    assert coming == pytest.approx(curve(0.26 - 0.4 * (0.05 + t_react)))
+    assert coming < static
+    # Moving, the arm's stop at max_accel counts too: 0.5 m/s takes 0.2 s to stop at 2.5 m/s^2.
+    v = np.array([-0.5, 0.0, 0.0])  # toward the hand
+    moving, zone = zone_after(0.0, 0.04, v=v)
+    t_react = zone.reaction_time_s(v, still)
+    assert moving == pytest.approx(curve(0.26 - 0.5 * t_react - 0.4 * (t_react + 0.5 / lim.max_accel_mps2)))
+    receding, zone = zone_after(0.08, 0.04)
+    assert zone.hand_approach_mps == 0.0 and receding == pytest.approx(static)
+    _, zone = zone_after(-0.5, 0.04)  # a rebuilt hand surface 54 cm nearer in 0.1 s is no hand's speed
+    assert zone.hand_approach_mps == scfg.hand_max_speed_mps

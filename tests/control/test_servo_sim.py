@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from control.config import SafetyConfig
 from control.interface import SafetyStatus
 from control.motion import Motion, StopCondition
 from control.safety import hand_speed_cap_mps, stopping_distance_m
@@ -477,3 +478,42 @@ def test_the_reaction_allowance_follows_the_present_acceleration(arm_factory: Ar
     assert arm.hand_zone.reaction_time_s(v, np.zeros(3)) == pytest.approx(a / j + 2 * dt)  # cruising at the cap
     assert arm.hand_zone.reaction_time_s(v, np.array([-a, 0.0, 0.0])) == pytest.approx(2 * dt)  # braking already
     assert arm.hand_zone.reaction_time_s(v, np.array([0.0, a, 0.0])) == pytest.approx(a / j + 2 * dt)  # sideways: none along
+
+
+def _closest_to_a_hand_reaching_in(arm: ServoArm) -> float:
+    """The arm tracks a target just beyond a hand that reaches toward it at 0.5 m/s for 0.5 s;
+    the hand's points come at 10 Hz, each 0.08 s after it was seen (as from perception). Returns
+    the smallest distance (m) between the TCP and where the hand really was."""
+    T_start = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
+    T_start[:3, 3] = [0.15, 0.05, 0.30]
+    arm.move(Motion(T_start, stamp_s=time.monotonic(), free_space=True))
+    assert wait_until(lambda: arm.state().settled and np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T_start[:3, 3]) < 1e-3, 4.0)
+    direction = np.array([1.0, 0.0, 0.0])
+    start_m, speed_mps, reach_s, latency_s = 0.45, 0.5, 0.5, 0.08
+
+    def hand_at(t: float) -> np.ndarray:
+        return T_start[:3, 3] + (start_m - speed_mps * min(max(t, 0.0), reach_s)) * direction
+
+    gaps = []
+    t0 = time.monotonic()
+    sent_for = -1
+    while (now := time.monotonic()) - t0 < 2.0:
+        k = int((now - t0 - latency_s) / 0.1)  # the newest observation delivered by now
+        if k >= 0 and k != sent_for:
+            sent_for = k
+            arm.set_hand_points(hand_at(0.1 * k)[None, :], t0 + 0.1 * k)
+            goal = offset(T_start, list(hand_at(0.1 * k) - T_start[:3, 3] + 0.03 * direction))
+        if k >= 0:
+            arm.move(Motion(goal, stamp_s=time.monotonic(), tracking=True))
+        gaps.append(float(np.linalg.norm(arm.state().T_base_tcp[:3, 3] - hand_at(time.monotonic() - t0))))
+        time.sleep(0.004)
+    return min(gaps)
+
+
+def test_a_hand_reaching_in_toward_the_moving_arm_stays_clear_of_it(arm_factory: ArmFactory) -> None:
+    """The hand's own approach counts: an arm tracking a target just past a hand that reaches in
+    at 0.5 m/s, seen 0.08 s late, stays hand_stop_m from where the hand really is. Zone that
+    ignores the hand's speed (``hand_max_speed_mps`` 0) lets the two close on each other."""
+    stop_m = SafetyConfig().hand_stop_m
+    assert _closest_to_a_hand_reaching_in(arm_factory()) >= stop_m - 1e-4  # to 0.1 mm: the creep onto the curve's foot
+    assert _closest_to_a_hand_reaching_in(arm_factory(safety={"hand_max_speed_mps": 0.0})) < stop_m
