@@ -182,6 +182,11 @@ class SimGripperConfig(_GripperCommon):
     # Simulated finger travel time from open to closed.
     sim_stroke_time_s: float = Field(default=0.6, gt=0, le=10)
 
+    @property
+    def closing_speed_mps(self) -> float:
+        """How fast the simulated opening shrinks while the fingers close freely (m/s)."""
+        return self.stroke_m / self.sim_stroke_time_s
+
 
 class RobotiqURCapConfig(_GripperCommon):
     """``gripper.type: robotiq_urcap``: a Robotiq 2F-85 on the URCap's socket."""

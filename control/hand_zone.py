@@ -63,19 +63,19 @@ class HandZone:
         # How fast (m/s, >= 0) the hand came toward the arm between its last two point sets.
         self.hand_approach_mps = 0.0
 
-    def _update_approach(self, hand: HandPoints, p_m: NDArray[np.float64]) -> None:
-        """On a new hand point set: the rate at which the hand's nearest surface came toward the
-        point ``p_m`` since the set before, both distances from the same point so that the arm's
-        own motion drops out. Clipped to [0, ``hand_max_speed_mps``]: a receding hand gives no room
-        (it may turn), and a jump of a rebuilt hand surface is not a hand faster than a person's."""
+    def _update_approach(self, hand: HandPoints, p_m: NDArray[np.float64], d_m: float) -> None:
+        """On a new hand point set (``d_m``: its distance from ``p_m``): the rate at which the
+        hand's nearest surface came toward the point ``p_m`` since the set before, both distances
+        from the same point so that the arm's own motion drops out. Clipped to [0,
+        ``hand_max_speed_mps``]: a receding hand gives no room (it may turn), and a jump of a
+        rebuilt hand surface is not a hand faster than a person's."""
         prev = self._last_hand
         if prev is hand:
             return
         self._last_hand = hand
         if prev is None or hand.stamp_s <= prev.stamp_s:
             return
-        rate = (nearest_distance_m(p_m, prev.points_base) - nearest_distance_m(p_m, hand.points_base)) \
-            / (hand.stamp_s - prev.stamp_s)
+        rate = (nearest_distance_m(p_m, prev.points_base) - d_m) / (hand.stamp_s - prev.stamp_s)
         self.hand_approach_mps = min(max(0.0, rate), self._scfg.hand_max_speed_mps) if np.isfinite(rate) else 0.0
 
     def reaction_time_s(self, v_mps: NDArray[np.float64], a_mps2: NDArray[np.float64]) -> float:
@@ -114,8 +114,8 @@ class HandZone:
         if hand is None:
             return top_mps
         scfg = self._scfg
-        self._update_approach(hand, p_cmd)
         d = nearest_distance_m(p_cmd, hand.points_base)
+        self._update_approach(hand, p_cmd, d)
         speed = float(np.linalg.norm(v_cmd))
         t_react_s = self.reaction_time_s(v_cmd, a_cmd)
         age_s = now_s - hand.stamp_s

@@ -103,7 +103,7 @@ class MujocoGripper(Gripper):
         return self.world.gripper_motion()[0]
 
     def closing_speed_mps(self) -> float:
-        return self.cfg.stroke_m / self.cfg.sim_stroke_time_s
+        return self.cfg.closing_speed_mps
 
     def _move(self, close: bool) -> GripResult:
         if not self._active:

@@ -38,7 +38,7 @@ class SimGripper(Gripper):
         self._t0 = self._t1 = clock()
 
     def closing_speed_mps(self) -> float:
-        return self.cfg.stroke_m / self.cfg.sim_stroke_time_s
+        return self.cfg.closing_speed_mps
 
     def activate(self) -> None:
         self._active = True
