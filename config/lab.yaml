@@ -9,6 +9,7 @@ run:
   out_dir: runs                  # parent folder of the run folders (path)
   seed: 0                        # seed of everything random (int)
   log_level: INFO                # DEBUG | INFO | WARNING | ERROR
+  blas_threads: 1                # threads of numpy's BLAS while running; null: one per core (count)
 
 task:
   standoff_m: 0.15               # standoff back from the grasp along its approach axis (m; the paper: 0.15)

@@ -20,6 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from core.errors import exit_code_for, ExitCode, HardwareError, InputError
 from handover.cell import Cell, build_cell
 from handover.config import HandoverConfig
@@ -173,7 +175,15 @@ class Runtime:
 
     # ---------------------------------------------------------------- the run
     async def run(self) -> ExitCode:
-        """Run the configured trials. Returns the exit code; re-raises bugs after stopping the arm."""
+        """Run the configured trials. Returns the exit code; re-raises bugs after stopping the arm.
+
+        numpy's BLAS runs on ``run.blas_threads`` threads meanwhile (restored after): its pool
+        spins after every small matrix product, and on 2 cores that took 3-6 s of CPU per 20 s
+        trial from the control, perception and (in the sim) physics and render threads."""
+        with threadpool_limits(limits=self.cfg.run.blas_threads, user_api="blas"):
+            return await self._run_trials()
+
+    async def _run_trials(self) -> ExitCode:
         loop = asyncio.get_running_loop()
         previous: dict[int, Any] = {}
         for sig in (signal.SIGINT, signal.SIGTERM):

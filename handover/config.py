@@ -112,6 +112,10 @@ class RunConfig(Section):
     out_dir: str = "runs"
     seed: int = 0
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+    # Threads of numpy's BLAS (OpenBLAS) while the runtime runs; None leaves the library's own
+    # (one per core). The runtime's matrix products are small (points x 3 by 3 x 3): a pool only
+    # spins after each, taking the cores from the control, perception and render threads.
+    blas_threads: int | None = Field(default=1, ge=1, le=256)
 
 
 class HandoverConfig(Section):

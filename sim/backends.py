@@ -32,6 +32,11 @@ from core.types import CameraCalibration, CameraFrame  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
+# The segmentation's look-up table per drawn segid: the pixel's label (0 background, 1 hand,
+# 2 object) in the low bits, and the top bit set where a depth camera reads nothing (alpha < 1).
+NO_READING_BIT = 0x80
+LABEL_BITS = 0x7F
+
 # ----------------------------------------------------------------------------------- the arm
 
 
@@ -232,27 +237,31 @@ class SegmentationRenderer:
         finally:
             self._scene.flags[seg] = 0
             self._scene.flags[idc] = 0
-        # Each drawn geom's colour encodes its segid + 1 (24 bits); map segid -> our label.
+        # Each drawn geom's colour encodes its segid + 1 (24 bits); map segid -> our label (low 7
+        # bits of the table) and "no depth reading" (its top bit), so one look-up gives both.
         lut = np.zeros(self._lut_size, np.uint8)
-        no_reading = np.zeros(self._lut_size, bool)
         label = self.world.geom_label
         geom_t = int(mujoco.mjtObj.mjOBJ_GEOM)
         for i in range(self._scene.ngeom):
             g = self._scene.geoms[i]
             if g.segid + 1 >= self._lut_size:
                 continue
-            no_reading[g.segid + 1] = g.rgba[3] < 1.0
             if g.objtype == geom_t and 0 <= g.objid < label.size:
                 lut[g.segid + 1] = label[g.objid]
-        b = self._buf
-        code = b[..., 0].astype(np.int32) | (b[..., 1].astype(np.int32) << 8)
-        np.minimum(code, self._lut_size - 1, out=code)
-        labels = np.ascontiguousarray(lut[code][::-1])
+            if g.rgba[3] < 1.0:
+                lut[g.segid + 1] |= NO_READING_BIT
+        # The segids here are below 2^16: the red and green bytes of each pixel, read as one
+        # little-endian uint16 through a strided view of the buffer (no copy), rows flipped to
+        # image order (OpenGL's first row is the bottom one).
+        h, w = self.height, self.width
+        code = np.ndarray((h, w), dtype="<u2", buffer=self._buf, strides=(w * 3, 3))[::-1]
+        code = np.minimum(code, self._lut_size - 1)
+        looked_up = np.take(lut, code)
+        labels = looked_up & np.uint8(LABEL_BITS)
         depth = None
         if self.depth:
-            depth = self._metric_depth(self._depth_buf)
-            depth[no_reading[code]] = 0.0
-            depth = np.ascontiguousarray(depth[::-1])
+            depth = self._metric_depth(self._depth_buf)[::-1].copy()
+            depth[looked_up >= NO_READING_BIT] = 0.0
         return rgb, labels, depth
 
     def _metric_depth(self, buf: NDArray[np.float32]) -> NDArray[np.float32]:

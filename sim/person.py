@@ -15,6 +15,7 @@ round the back half of its foot), y = z x x. The object frame is the hand frame 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,8 +52,10 @@ class PersonPlan:
     sway_hz: float
     sway_phase_rad: float
 
-    @property
+    @cached_property
     def travel_s(self) -> float:
+        # Cached: the world reads it every physics step (500 Hz), where the norm was the largest
+        # part of the step's Python time.
         return float(np.linalg.norm(self.handover_m - self.start_m)) / self.speed_mps
 
 
@@ -96,6 +99,9 @@ class Person:
         self.cfg = cfg
         self._c_w = object_centre_in_wrist(spec)
         self.R = hand_rotation(plan.handover_m)
+        self._R_c_w = self.R @ self._c_w  # the wrist's offset from the object centre, base frame
+        self._T_hand = np.eye(4)
+        self._T_hand[:3, :3] = self.R
         # Events, stamped by the world in trial time (s).
         self.t_touched: float | None = None  # the gripper first touched the object: stop swaying
         self.t_withdraw: float | None = None  # style withdraw: pulled back from here
@@ -145,10 +151,8 @@ class Person:
                         HAND_WITHDRAW_M)
             T[:3, 3] = T[:3, 3] + back * moved + np.array([0.0, 0.0, -0.3 * moved])
             return T
-        c = self.object_target(t)
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = c - self.R @ self._c_w
+        T = self._T_hand.copy()
+        T[:3, 3] = self.object_target(t) - self._R_c_w
         return T
 
     def release(self, t: float) -> None:

@@ -3,7 +3,7 @@
 ``ReconstructionScorer`` wraps the chain's reconstructor: every reconstruction that comes out is
 compared with the true object surface at the frame's capture instant (the object's pose in the
 frames' ``truth``, its shape from ``sim.objects``), as the Chamfer distance in the mean form (cm^2,
-2048-point sets; ``perception.stereoho.metrics``). The trial records the p50 over its
+2048-point sets, in the object's frame; ``perception.stereoho.metrics``). The trial records the p50 over its
 reconstructions (``take_p50``), so a broken model shows in ``summary.json`` even when a grasp
 succeeds. ~5 ms per reconstruction on the perception worker thread.
 """
@@ -15,6 +15,7 @@ import threading
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from core.types import Observation, StereoFrame
 from perception.reconstruction.base import ReconstructionResult, Reconstructor
@@ -44,6 +45,8 @@ class ReconstructionScorer(Reconstructor):
         self.inner = inner
         self.name = getattr(inner, "name", "reconstruction")
         self._gt_obj = object_surface(spec)
+        # Scored in the object's frame, where the true surface does not move: its tree is built once.
+        self._gt_tree = cKDTree(self._gt_obj)
         self._rng = np.random.default_rng(0)
         self._cd: list[float] = []
         self._lock = threading.Lock()
@@ -53,11 +56,10 @@ class ReconstructionScorer(Reconstructor):
         rec = result.reconstruction
         truth = next((f.truth for f in frame.frames if f.truth is not None and "T_base_object" in f.truth), None)
         if rec is not None and truth is not None:
-            T_bo = np.asarray(truth["T_base_object"], dtype=np.float64)
-            gt = self._gt_obj @ T_bo[:3, :3].T + T_bo[:3, 3]
-            T_bw = np.asarray(rec.T_base_wrist, dtype=np.float64)
-            pred = np.asarray(rec.object_points_wrist, dtype=np.float64) @ T_bw[:3, :3].T + T_bw[:3, 3]
-            cd = chamfer_cm2(gt, resample(pred, POINTS, self._rng), "mean")
+            T_ob = np.linalg.inv(np.asarray(truth["T_base_object"], dtype=np.float64))
+            T_ow = T_ob @ np.asarray(rec.T_base_wrist, dtype=np.float64)  # wrist -> object frame
+            pred = np.asarray(rec.object_points_wrist, dtype=np.float64) @ T_ow[:3, :3].T + T_ow[:3, 3]
+            cd = chamfer_cm2(self._gt_obj, resample(pred, POINTS, self._rng), "mean", gt_tree=self._gt_tree)
             with self._lock:
                 self._cd.append(cd)
         return result

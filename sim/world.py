@@ -62,6 +62,12 @@ class Truth:
     hand_visible: bool  # False for the person who never comes (hidden)
 
 
+
+def _as_slice(ix: NDArray[np.int64]) -> slice | NDArray[np.int64]:
+    """``ix`` as the slice it spans when its indices are consecutive (a faster index), else itself."""
+    lo = int(ix[0])
+    return slice(lo, lo + len(ix)) if np.array_equal(ix, np.arange(lo, lo + len(ix))) else ix
+
 class World(ContactMonitor):
     """The cell's model and data, the world thread, the person and the trial's measurements.
 
@@ -133,14 +139,19 @@ class World(ContactMonitor):
         name = lambda t, i: mujoco.mj_id2name(m, t, i) or ""  # noqa: E731
         self._arm_qadr = np.array([m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"j{k}")] for k in range(1, 7)])
         self._arm_dadr = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"j{k}")] for k in range(1, 7)])
+        # As slices where the six are consecutive (they are in this model): written every step.
+        self._arm_q_ix: slice | NDArray[np.int64] = _as_slice(self._arm_qadr)
+        self._arm_d_ix: slice | NDArray[np.int64] = _as_slice(self._arm_dadr)
         self._fing_qadr = np.array([m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"finger_{s}")] for s in "lr"])
         self._fing_dadr = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"finger_{s}")] for s in "lr"])
         self._act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"finger_{s}") for s in "lr"])
+        self._act_ids = tuple(int(a) for a in self._act)  # Python ints: scalar indexing every step
         self._obj_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
         self._obj_qadr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
         self._obj_dadr = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
         self._hand_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand")
         self._hand_mocap = m.body_mocapid[self._hand_body]
+        self._mocap_R_key = b""  # the hand orientation last written to mocap_quat (its bytes)
         self._weld = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "hold")
         self._grip_weld = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "grip")
         self._flange_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "flange")
@@ -280,18 +291,22 @@ class World(ContactMonitor):
     # ------------------------------------------------------------------ one step (lock held)
     def _set_mocap(self, T: Mat4) -> None:
         self.data.mocap_pos[self._hand_mocap] = T[:3, 3]
-        self.data.mocap_quat[self._hand_mocap] = quat_from_R(T[:3, :3])
+        # The hand keeps one orientation for a whole trial: convert it once, not every step.
+        R_key = T[:3, :3].tobytes()
+        if R_key != self._mocap_R_key:
+            self.data.mocap_quat[self._hand_mocap] = quat_from_R(T[:3, :3])
+            self._mocap_R_key = R_key
 
     def _write_arm(self, q: NDArray[np.float64], qd: NDArray[np.float64]) -> None:
-        self.data.qpos[self._arm_qadr] = q
-        self.data.qvel[self._arm_dadr] = qd
+        self.data.qpos[self._arm_q_ix] = q
+        self.data.qvel[self._arm_d_ix] = qd
 
     def _step_locked(self) -> None:
         m, d = self.model, self.data
         t = float(d.time) - self._trial_t0
         # The arm: toward the commanded joints at the joint speed limit (whole step scaled).
         dq = self._q_target - self._q
-        big = float(np.max(np.abs(dq)))
+        big = float(np.abs(dq).max())
         if big > self._max_step:
             dq *= self._max_step / big
         self._write_arm(self._q, dq / self.dt)
@@ -299,14 +314,15 @@ class World(ContactMonitor):
         # The fingers: the servo setpoint ramps at the stroke speed toward open or closed.
         goal = self._finger_goal
         step = self._finger_speed * self.dt
-        for a in self._act:
-            c = d.ctrl[a]
-            d.ctrl[a] = min(c + step, goal) if goal > c else max(c - step, goal)
+        ctrl = d.ctrl
+        for a in self._act_ids:
+            c = float(ctrl[a])
+            ctrl[a] = min(c + step, goal) if goal > c else max(c - step, goal)
         # The person.
         self._set_mocap(self.person.wrist_pose(t))
         mujoco.mj_step(m, d)
         # Remove the integrator's drift of the kinematic arm.
-        d.qpos[self._arm_qadr] = self._q
+        d.qpos[self._arm_q_ix] = self._q
         self._steps += 1
         if self._steps % CONTACT_EVERY == 0:
             self._check_contacts(t)

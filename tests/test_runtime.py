@@ -128,3 +128,29 @@ def test_sigterm_to_the_process_exits_1_with_records(tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["trials"][0]["outcome"] == "aborted"
     assert (out / "config.yaml").is_file()
+
+
+def test_numpys_blas_runs_on_the_configured_threads_while_the_runtime_runs(tmp_path: Path) -> None:
+    """run.blas_threads holds on the perception thread, where the matrix products are, and the
+    library's own count comes back after the run."""
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> list[int]:
+        return [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"]
+
+    before = blas_threads()
+    assert before, "no BLAS library found under numpy"
+    rt, _, records = make_runtime(tmp_path, [])
+    rt.cfg = rt.cfg.model_copy(update={"run": rt.cfg.run.model_copy(update={"blas_threads": 1})})
+    seen: list[list[int]] = []
+    process = rt.cell.perceiver.process
+
+    def spy(frame, T_base_tcp):  # type: ignore[no-untyped-def]
+        seen.append(blas_threads())
+        return process(frame, T_base_tcp)
+
+    rt.cell.perceiver.process = spy  # type: ignore[method-assign]
+    asyncio.run(rt.run())
+    records.close()
+    assert seen and all(s == [1] * len(before) for s in seen)
+    assert blas_threads() == before

@@ -28,15 +28,38 @@ def run_one(tmp_path: Path, spec: TrialSpec, seed: int = 0, **overrides: str) ->
     return summary
 
 
+# A trial the machine could not run in real time is run again, at most this many times in all.
+ATTEMPTS_ON_A_SLOW_MACHINE = 3
+
+
+def run_delivering(tmp_path: Path, spec: TrialSpec, seed: int = 0, within_s: float = 15.0) -> dict:
+    """``run_one`` for a trial that should deliver within ``within_s``: a trial that did not, in a
+    run whose own figures say the machine could not keep the cell in real time (``simrun.degraded_reasons``: the physics
+    fell behind the wall clock, control cycles overran, frames past ``task.target_max_age_s``), is
+    run again in a fresh folder. On such a machine the arm holds on stale perception, as it must,
+    and a loaded CI machine did so for the whole 15 s. A trial that fails on a machine that kept up,
+    or on every attempt, fails the test; the attempts' reasons are in the last summary."""
+    slow: list[str] = []
+    for attempt in range(ATTEMPTS_ON_A_SLOW_MACHINE):
+        s = run_one(tmp_path / f"attempt_{attempt}", spec, seed)
+        degraded = [r for c in s["configurations"] for r in c["degraded"]]
+        t = s["trials"][0]
+        if (t["outcome"] == "delivered" and t["t_s"] < within_s) or not degraded:
+            break
+        slow.append(f"attempt {attempt}: {t['outcome']} (t_s {t['t_s']}) {t['failure']} ({'; '.join(degraded)})")
+    s["slow_attempts"] = slow
+    return s
+
+
 def test_a_full_handover_is_delivered(tmp_path: Path) -> None:
-    s = run_one(tmp_path, TrialSpec("small_white_cup", False, 2, "hold"))
+    s = run_delivering(tmp_path, TrialSpec("small_white_cup", False, 2, "hold"))
     t = s["trials"][0]
-    assert t["outcome"] == "delivered", t["failure"]
+    assert t["outcome"] == "delivered", (t["failure"], s["slow_attempts"])
     assert s["code"] == ExitCode.OK
     assert t["scores"]["G"] == 1.0 and t["scores"]["D"] == 1.0
     assert t["hand_contacts"] == 0
     assert t["d_mm"] is not None and t["d_mm"] < 100
-    assert 0 < t["t_s"] < 15
+    assert 0 < t["t_s"] < 15, s["slow_attempts"]
 
 
 def test_nobody_comes_so_the_trial_aborts_after_10_s(tmp_path: Path) -> None:
@@ -60,7 +83,7 @@ def test_a_withdrawn_object_makes_the_arm_back_off_and_home(tmp_path: Path) -> N
 
 
 def test_a_filled_container_is_delivered_upright(tmp_path: Path) -> None:
-    s = run_one(tmp_path, TrialSpec("small_white_cup", True, 2, "hold"), seed=3)
+    s = run_delivering(tmp_path, TrialSpec("small_white_cup", True, 2, "hold"), seed=3, within_s=float("inf"))
     t = s["trials"][0]
-    assert t["outcome"] == "delivered", t["failure"]
+    assert t["outcome"] == "delivered", (t["failure"], s["slow_attempts"])
     assert t["filled"] and t["scores"]["mu"] is not None and t["scores"]["mu"] > 0.9  # upright: content kept

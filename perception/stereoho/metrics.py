@@ -17,14 +17,18 @@ from scipy.spatial import cKDTree
 M2_TO_CM2 = 1e4
 
 
-def chamfer_cm2(gt_m: NDArray[np.floating], pred_m: NDArray[np.floating], reduction: str = "sum") -> float:
-    """Chamfer distance between two point sets given in metres, in cm^2. inf when a set is empty."""
+def chamfer_cm2(gt_m: NDArray[np.floating], pred_m: NDArray[np.floating], reduction: str = "sum",
+                gt_tree: cKDTree | None = None) -> float:
+    """Chamfer distance between two point sets given in metres, in cm^2. inf when a set is empty.
+
+    ``gt_tree``: a ``cKDTree`` of ``gt_m`` already built (a caller scoring many predictions against
+    one ground truth builds it once)."""
     a = np.asarray(gt_m, dtype=np.float64).reshape(-1, 3)
     b = np.asarray(pred_m, dtype=np.float64).reshape(-1, 3)
     if a.shape[0] == 0 or b.shape[0] == 0:
         return float("inf")
     d_ab, _ = cKDTree(b).query(a)
-    d_ba, _ = cKDTree(a).query(b)
+    d_ba, _ = (gt_tree if gt_tree is not None else cKDTree(a)).query(b)
     if reduction == "sum":
         value = np.sum(d_ab**2) + np.sum(d_ba**2)
     elif reduction == "mean":
