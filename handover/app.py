@@ -23,6 +23,7 @@ from typing import Any
 from threadpoolctl import threadpool_limits
 
 from core.errors import exit_code_for, ExitCode, HardwareError, InputError
+from handover import interrupts
 from handover.cell import Cell, build_cell
 from handover.config import HandoverConfig
 from handover.fsm import HandoverTask, TrialOutcome
@@ -192,6 +193,10 @@ class Runtime:
                 loop.add_signal_handler(sig, self.request_stop, f"signal {signal.Signals(sig).name}")
             except (NotImplementedError, RuntimeError, ValueError):  # not the main thread (tests)
                 previous.pop(sig, None)
+        # A signal raised before these handlers that a finalizer swallowed still stops the run.
+        swallowed = interrupts.take_raised()
+        if swallowed is not None:
+            self.request_stop(swallowed)
         helpers: list[asyncio.Task[None]] = []
         code = ExitCode.OK
         try:

@@ -14,6 +14,10 @@ import threading
 _lock = threading.Lock()
 _held = True
 _pending: str | None = None
+# The last signal raised as ``Interrupted`` and not yet taken (``take_raised``). CPython prints and
+# drops an exception raised inside a finalizer (``__del__``, a weakref callback): a signal that
+# lands in one ends nothing, and a run went on to its 10 s abort. What starts a run checks here.
+_raised: str | None = None
 
 
 class Interrupted(KeyboardInterrupt):
@@ -21,12 +25,13 @@ class Interrupted(KeyboardInterrupt):
 
 
 def _on_signal(signum: int, _frame: object) -> None:
-    global _pending
+    global _pending, _raised
     reason = f"signal {signal.Signals(signum).name}"
     with _lock:
         if _held:
             _pending = _pending or reason
             return
+        _raised = reason
     raise Interrupted(reason)
 
 
@@ -48,3 +53,12 @@ def deliver() -> None:
         reason, _pending = _pending, None
     if reason is not None:
         raise Interrupted(reason)
+
+
+def take_raised() -> str | None:
+    """The reason of a signal raised as ``Interrupted`` since the last call, then forget it; None if
+    none. Code still running after one was raised knows it was swallowed (see ``_raised``)."""
+    global _raised
+    with _lock:
+        reason, _raised = _raised, None
+    return reason

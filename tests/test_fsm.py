@@ -284,15 +284,22 @@ async def test_standoff_waits_for_a_stable_target(tmp_path: Path) -> None:
 
 
 class PoseAtMoveArm(FakeArm):
-    """Also records where the TCP was when each motion was sent."""
+    """Also records where the TCP was when each motion was sent, and at each state read (with the
+    number of motions sent before it)."""
 
     def __init__(self, *args, **kw) -> None:
         super().__init__(*args, **kw)
         self.tcp_at_move: list[np.ndarray] = []
+        self.reads: list[tuple[int, np.ndarray]] = []
 
     def move(self, motion: Motion):
         self.tcp_at_move.append(self.T[:3, 3].copy())
         return super().move(motion)
+
+    def state(self):
+        s = super().state()
+        self.reads.append((len(self.tcp_at_move), s.T_base_tcp[:3, 3].copy()))
+        return s
 
 
 def _tcp_at_first_grasp_setpoint(arm: PoseAtMoveArm) -> np.ndarray:
@@ -374,13 +381,16 @@ async def test_the_fingers_start_to_close_only_as_far_short_as_they_take_to_reac
     out, _, arm, _, _ = await run(tmp_path, script, arm=arm, gripper=gripper, move_timeout_s=10.0)
     assert out.outcome == "delivered", out
     close = next(i for i, m in enumerate(arm.motions) if m.near_hand_ok and not m.tracking)
-    short_m = float(np.linalg.norm(arm.tcp_at_move[close] - OBJECT_P))
     tol_m = min(TaskConfig().grasp_pos_tol_m, 0.3 * (0.085 - width_m) / 0.14)
-    assert short_m <= tol_m + 0.3 * 0.01 + 1e-6, short_m  # plus a tick of travel
-    if width_m == 0.04:
-        assert short_m > tol_m - 0.3 * 0.01
-    else:
-        assert short_m < 0.5 * TaskConfig().grasp_pos_tol_m
+    # Judged on the state reads the state machine decided on, not on where a late tick found the
+    # arm (a loaded machine ran the loop late and the TCP 4 mm farther in): the last read before
+    # the close is within tol_m, every read before it outside.
+    reads = [float(np.linalg.norm(p - OBJECT_P)) for k, p in arm.reads if close - 20 <= k <= close]
+    *before, decided = reads
+    assert decided <= tol_m + 1e-9, (tol_m, reads[-5:])
+    assert min(before) > tol_m, (tol_m, reads[-5:])
+    if width_m == 0.083:  # the arm went on within the whole tolerance without closing
+        assert min(before) <= TaskConfig().grasp_pos_tol_m, reads[-5:]
 
 
 def test_the_stable_rule_sees_a_stop_within_its_window_and_never_a_sway_as_still() -> None:

@@ -182,3 +182,37 @@ def test_a_calibration_error_says_why_in_the_run_folder(tmp_path: Path) -> None:
     assert sentence in (out / "run.log").read_text()
     assert [e for e in events(out) if e["kind"] == "run_failed" and e["reason"] == sentence]
     assert json.loads((out / "summary.json").read_text())["stopped_by"] == sentence
+
+
+def test_a_signal_a_finalizer_swallowed_still_stops_the_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """CPython prints and drops an exception raised in a ``__del__``: a SIGINT that landed in one
+    while the cell was built once let the run go on to its 10 s abort. The runtime stops at once."""
+    from handover import interrupts
+
+    monkeypatch.setattr(interrupts, "_held", True)  # the module's state comes back after the test
+    monkeypatch.setattr(interrupts, "_raised", None)
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: swallowed.append(type(u.exc_value).__name__))
+    swallowed: list[str] = []
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    class SwallowsASignal:
+        def __del__(self) -> None:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(100_000):  # the Python-level handler runs here, inside the finalizer
+                pass
+
+    interrupts.install()
+    interrupts.deliver()
+    try:
+        SwallowsASignal()
+        assert swallowed == ["Interrupted"]
+        rt, _, records = make_runtime(tmp_path, [], behaviour="never")
+        t0 = time.monotonic()
+        code = asyncio.run(rt.run())
+        records.close()
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    assert code == ExitCode.TASK_FAILED and time.monotonic() - t0 < 5.0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stopped_by"] == "signal SIGINT" and summary["trials"] == []
