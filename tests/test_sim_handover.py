@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -25,6 +27,7 @@ def run_one(tmp_path: Path, spec: TrialSpec, seed: int = 0, **overrides: str) ->
         records.close()
     summary = json.loads((tmp_path / "summary.json").read_text())
     summary["code"] = code
+    summary["folder"] = tmp_path
     return summary
 
 
@@ -32,27 +35,32 @@ def run_one(tmp_path: Path, spec: TrialSpec, seed: int = 0, **overrides: str) ->
 ATTEMPTS_ON_A_SLOW_MACHINE = 3
 
 
-def run_delivering(tmp_path: Path, spec: TrialSpec, seed: int = 0, within_s: float = 15.0) -> dict:
-    """``run_one`` for a trial that should deliver within ``within_s``: a trial that did not, in a
-    run whose own figures say the machine could not keep the cell in real time (``simrun.degraded_reasons``: the physics
-    fell behind the wall clock, control cycles overran, frames past ``task.target_max_age_s``), is
-    run again in a fresh folder. On such a machine the arm holds on stale perception, as it must,
-    and a loaded CI machine did so for the whole 15 s. A trial that fails on a machine that kept up,
-    or on every attempt, fails the test; the attempts' reasons are in the last summary."""
+def run_expecting(tmp_path: Path, spec: TrialSpec, ok: Callable[[dict], bool], seed: int = 0) -> dict:
+    """``run_one`` for a trial whose record should satisfy ``ok``: a trial that did not, in a run
+    whose own figures say the machine could not keep the cell in real time
+    (``simrun.degraded_reasons``: the physics fell behind the wall clock, control cycles overran,
+    frames past ``task.target_max_age_s``), is run again in a fresh folder. On such a machine the
+    arm holds on stale perception, as it must: a loaded CI machine held a cup trial so for its
+    whole 15 s. A trial that fails on a machine that kept up, or on every attempt, fails the
+    test; the attempts' reasons are in the last summary's ``slow_attempts``."""
     slow: list[str] = []
     for attempt in range(ATTEMPTS_ON_A_SLOW_MACHINE):
         s = run_one(tmp_path / f"attempt_{attempt}", spec, seed)
         degraded = [r for c in s["configurations"] for r in c["degraded"]]
         t = s["trials"][0]
-        if (t["outcome"] == "delivered" and t["t_s"] < within_s) or not degraded:
+        if ok(t) or not degraded:
             break
         slow.append(f"attempt {attempt}: {t['outcome']} (t_s {t['t_s']}) {t['failure']} ({'; '.join(degraded)})")
     s["slow_attempts"] = slow
     return s
 
 
+def delivered_within(t_max_s: float) -> Callable[[dict], bool]:
+    return lambda t: t["outcome"] == "delivered" and t["t_s"] < t_max_s
+
+
 def test_a_full_handover_is_delivered(tmp_path: Path) -> None:
-    s = run_delivering(tmp_path, TrialSpec("small_white_cup", False, 2, "hold"))
+    s = run_expecting(tmp_path, TrialSpec("small_white_cup", False, 2, "hold"), delivered_within(15.0))
     t = s["trials"][0]
     assert t["outcome"] == "delivered", (t["failure"], s["slow_attempts"])
     assert s["code"] == ExitCode.OK
@@ -73,17 +81,18 @@ def test_nobody_comes_so_the_trial_aborts_after_10_s(tmp_path: Path) -> None:
 
 
 def test_a_withdrawn_object_makes_the_arm_back_off_and_home(tmp_path: Path) -> None:
-    s = run_one(tmp_path, TrialSpec("beer_cup", False, 2, "withdraw"))
+    s = run_expecting(tmp_path, TrialSpec("beer_cup", False, 2, "withdraw"),
+                      lambda t: t["outcome"] == "aborted" and "withdrawn" in t["failure"])
     t = s["trials"][0]
-    assert t["outcome"] == "aborted" and "withdrawn" in t["failure"]
+    assert t["outcome"] == "aborted" and "withdrawn" in t["failure"], (t["failure"], s["slow_attempts"])
     assert t["hand_contacts"] == 0 and t["scores"]["G"] == 0.0
-    events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    events = [json.loads(x) for x in (s["folder"] / "events.jsonl").read_text().splitlines()]
     path = [e["dst"] for e in events if e["kind"] == "transition"]
     assert path[-3:] == ["aborted", "homing", "done"]
 
 
 def test_a_filled_container_is_delivered_upright(tmp_path: Path) -> None:
-    s = run_delivering(tmp_path, TrialSpec("small_white_cup", True, 2, "hold"), seed=3, within_s=float("inf"))
+    s = run_expecting(tmp_path, TrialSpec("small_white_cup", True, 2, "hold"), delivered_within(math.inf), seed=3)
     t = s["trials"][0]
     assert t["outcome"] == "delivered", (t["failure"], s["slow_attempts"])
     assert t["filled"] and t["scores"]["mu"] is not None and t["scores"]["mu"] > 0.9  # upright: content kept
