@@ -99,7 +99,7 @@ class Person:
         self.cfg = cfg
         self._c_w = object_centre_in_wrist(spec)
         self.R = hand_rotation(plan.handover_m)
-        self._R_c_w = self.R @ self._c_w  # the wrist's offset from the object centre, base frame
+        self._R_c_w = self.R @ self._c_w  # the object centre's offset from the wrist, base frame
         self._T_hand = np.eye(4)
         self._T_hand[:3, :3] = self.R
         # Events, stamped by the world in trial time (s).

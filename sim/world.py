@@ -62,11 +62,11 @@ class Truth:
     hand_visible: bool  # False for the person who never comes (hidden)
 
 
-
 def _as_slice(ix: NDArray[np.int64]) -> slice | NDArray[np.int64]:
     """``ix`` as the slice it spans when its indices are consecutive (a faster index), else itself."""
     lo = int(ix[0])
     return slice(lo, lo + len(ix)) if np.array_equal(ix, np.arange(lo, lo + len(ix))) else ix
+
 
 class World(ContactMonitor):
     """The cell's model and data, the world thread, the person and the trial's measurements.
