@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from core.types import Observation, StereoFrame
+from core.types import Observation, StereoFrame, invert
 from perception.reconstruction.base import ReconstructionResult, Reconstructor
 from perception.stereoho.metrics import chamfer_cm2, resample
 from perception.stereoho.synthetic import Part, Primitive
@@ -56,7 +56,7 @@ class ReconstructionScorer(Reconstructor):
         rec = result.reconstruction
         truth = next((f.truth for f in frame.frames if f.truth is not None and "T_base_object" in f.truth), None)
         if rec is not None and truth is not None:
-            T_ob = np.linalg.inv(np.asarray(truth["T_base_object"], dtype=np.float64))
+            T_ob = invert(np.asarray(truth["T_base_object"], dtype=np.float64))
             T_ow = T_ob @ np.asarray(rec.T_base_wrist, dtype=np.float64)  # wrist -> object frame
             pred = np.asarray(rec.object_points_wrist, dtype=np.float64) @ T_ow[:3, :3].T + T_ow[:3, 3]
             cd = chamfer_cm2(self._gt_obj, resample(pred, POINTS, self._rng), "mean", gt_tree=self._gt_tree)
