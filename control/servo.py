@@ -419,7 +419,9 @@ class ServoArm(Arm):
         else:
             p_ref, v_ref = target_now(sp.p_m, sp.motion.v_base_mps, now - sp.motion.stamp_s,
                                       self._scfg.setpoint_max_age_s, self._box_lo, self._box_hi)
-            traj.plan(p_ref, v_ref, sp.R, caps.lin_mps, caps.ang_rps)
+            # The grasp approach (a tracked grasp pose) gets onto its approach axis before it goes in.
+            traj.plan(p_ref, v_ref, sp.R, caps.lin_mps, caps.ang_rps,
+                      approach=sp.motion.tracking and sp.motion.near_hand_ok)
         result, ruckig_us = traj.update()
         if result is None:
             self._events.add("trajectory_error", "the trajectory generator found no profile; braking")

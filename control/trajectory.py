@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from control.config import MotionLimits
 from control.hand_zone import DIRECTION_MIN_M
 from control.rotations import matrix_from_rotvec, rotvec_from_matrix
-from control.safety import axis_limits, clamp_to_box, tracking_axis_limits
+from control.safety import AXIS_FLOOR_FRACTION, axis_limits, clamp_to_box, tracking_axis_limits
 from core.types import Mat4
 
 logger = logging.getLogger(__name__)
@@ -34,6 +34,13 @@ logger = logging.getLogger(__name__)
 TARGET_VELOCITY_FRACTION = 0.95
 # A target slower than this (m/s) is treated as still (point-to-point limits along the line).
 MOVING_TARGET_MPS = 1e-3
+# A grasp approach (``plan(..., approach=True)``) weights the way off its approach axis by this in
+# the direction its per-axis limits follow: 1 cm off the axis with 5 cm to go gets the same share
+# as the way in, so the sideways error is gone before the fingertips reach the object. Measured
+# on the trajectory alone (``tests/control/test_trajectory_funnel.py``'s case: a grasp 15 cm away
+# swaying 3 cm at 0.4 Hz, cap 0.15 m/s): 3 mm off the axis (median) 4 cm short of the grasp, against
+# 17 mm on the straight line, for 0.06 s more to get in; 2 made it 9 mm, 8 made it 2 mm for 0.14 s.
+FUNNEL_LATERAL_WEIGHT = 5.0
 
 
 def target_now(p_m: NDArray[np.float64], v_mps: NDArray[np.float64] | None, age_s: float, max_age_s: float,
@@ -45,6 +52,26 @@ def target_now(p_m: NDArray[np.float64], v_mps: NDArray[np.float64] | None, age_
     age_s = min(max(age_s, 0.0), max_age_s)
     p, clamped = clamp_to_box(p_m + v_mps * age_s, box_lo, box_hi)
     return p, np.where(clamped, 0.0, v_mps)
+
+
+def _within_norm(lim: NDArray[np.float64], v: NDArray[np.float64], a: NDArray[np.float64], jerk: float,
+                 cap: float) -> NDArray[np.float64]:
+    """Per-axis limits ``lim`` made to keep the speed norm within ``cap`` (and the floor's allowance)
+    while the axes that will be faster than their limit slow down: those keep in the budget the
+    speed they reach before their acceleration is ramped out at ``jerk``, and the others' limits
+    shrink to what is left. (Without it, an axis whose share fell overshoots and brakes while the
+    others speed up to their new share: 2 % over the cap in the funnel's sway case.)"""
+    speed = np.abs(v) + np.maximum(0.0, a * np.sign(v)) ** 2 / (2.0 * jerk)
+    over = speed > lim
+    if not np.any(over):
+        return lim
+    budget = max(0.0, cap * cap * (1 + 3 * AXIS_FLOOR_FRACTION**2) - float(np.sum(speed[over] ** 2)))
+    rest = float(np.sum(lim[~over] ** 2))
+    out = lim.copy()
+    if rest > budget:
+        # Never quite zero: Ruckig finds no profile toward a target along an axis it may not move on.
+        out[~over] = np.maximum(lim[~over] * np.sqrt(budget / rest), MOVING_TARGET_MPS)
+    return out
 
 
 class CartesianTrajectory:
@@ -68,6 +95,10 @@ class CartesianTrajectory:
         self.R_cmd = np.eye(3)
         self._p_ref = np.zeros(3)
         self._v_ref = np.zeros(3)
+        # The frame the position DoFs are planned in (columns: its axes in the base frame): the
+        # base frame, or a grasp approach's target frame.
+        self._R_plan = np.eye(3)
+        self._sync = ruckig.Synchronization.Time
         self._last_dir: NDArray[np.float64] | None = None
 
     def reset(self, T_base_tcp: Mat4) -> None:
@@ -85,21 +116,36 @@ class CartesianTrajectory:
         return T
 
     def plan(self, p_ref: NDArray[np.float64], v_ref: NDArray[np.float64], R_target: NDArray[np.float64],
-             cap_lin_mps: float, cap_ang_rps: float) -> None:
-        """Ruckig input toward a target at ``p_ref`` moving at ``v_ref``, within the caps."""
+             cap_lin_mps: float, cap_ang_rps: float, *, approach: bool = False) -> None:
+        """Ruckig input toward a target at ``p_ref`` moving at ``v_ref``, within the caps.
+
+        ``approach`` (a still grasp target, approach axis ``R_target``'s z): the position is
+        planned in the target's frame, each axis on its own time, with limits that weight the way
+        off the approach axis by ``FUNNEL_LATERAL_WEIGHT``. The TCP then gets onto the axis first
+        and goes in along it, the path the grasp's hand-clearance box was checked for, instead of
+        cutting across on a straight line that corrects the sideways error only as it arrives. The
+        limits' vector norm is the cap in any frame, so the speed bound is the same."""
         inp = self._inp
-        v_cmd = self.v_cmd[:3]
         rot_err = rotvec_from_matrix(R_target @ self.R_cmd.T)
         ang_lim = axis_limits(rot_err, cap_ang_rps)
         speed_ref = float(np.linalg.norm(v_ref))
+        funnel = approach and speed_ref < MOVING_TARGET_MPS
+        R_plan = R_target if funnel else np.eye(3)
+        if funnel != (self._sync is ruckig.Synchronization.No):
+            self._last_dir = None  # a direction kept from the other frame means nothing here
+        self._sync = ruckig.Synchronization.No if funnel else ruckig.Synchronization.Time
+        self._R_plan = R_plan
+        v_cmd = R_plan.T @ self.v_cmd[:3]
         if speed_ref < MOVING_TARGET_MPS:
             # A still target: limits along the straight line to it, so it moves at the cap.
             # Close to it the direction is noise; keep the last limits (scaled to the cap).
             v_ref = np.zeros(3)
-            to_go = p_ref - self.p_cmd
+            to_go = R_plan.T @ (p_ref - self.p_cmd)
             if float(np.linalg.norm(to_go)) > DIRECTION_MIN_M or self._last_dir is None:
-                self._last_dir = to_go
+                self._last_dir = to_go * np.array([FUNNEL_LATERAL_WEIGHT, FUNNEL_LATERAL_WEIGHT, 1.0]) if funnel else to_go
             lin_lim = np.asarray(axis_limits(self._last_dir, cap_lin_mps))
+            if funnel:
+                lin_lim = _within_norm(lin_lim, v_cmd, R_plan.T @ self.a_cmd[:3], self._inp.max_jerk[0], cap_lin_mps)
         else:
             self._last_dir = None
             if speed_ref > TARGET_VELOCITY_FRACTION * cap_lin_mps:
@@ -110,9 +156,9 @@ class CartesianTrajectory:
         inp.control_interface = ruckig.ControlInterface.Position
         inp.max_velocity = [*(lin_lim - v_ref).tolist(), *ang_lim]
         inp.min_velocity = [*(-lin_lim - v_ref).tolist(), *(-a for a in ang_lim)]
-        inp.current_position = [*(self.p_cmd - p_ref).tolist(), 0.0, 0.0, 0.0]
+        inp.current_position = [*(R_plan.T @ (self.p_cmd - p_ref)).tolist(), 0.0, 0.0, 0.0]
         inp.current_velocity = [*(v_cmd - v_ref).tolist(), *self.v_cmd[3:].tolist()]
-        inp.current_acceleration = self.a_cmd.tolist()
+        inp.current_acceleration = [*(R_plan.T @ self.a_cmd[:3]).tolist(), *self.a_cmd[3:].tolist()]
         inp.target_position = [0.0, 0.0, 0.0, *rot_err.tolist()]
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
@@ -120,6 +166,8 @@ class CartesianTrajectory:
     def plan_brake(self) -> None:
         """Ruckig input that brings the commanded motion to rest within the limits."""
         self._p_ref, self._v_ref = self.p_cmd, np.zeros(3)
+        self._R_plan = np.eye(3)
+        self._sync = ruckig.Synchronization.Time
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Velocity
         inp.current_position = [0.0] * 6
@@ -135,10 +183,12 @@ class CartesianTrajectory:
 
         Time synchronisation (all DoFs arrive together, a straight line) can fail numerically for
         nearly finished states whose limits just changed; each DoF on its own always has a
-        solution, so that is the fallback for the cycle.
+        solution, so that is the fallback for the cycle (and a grasp approach's only mode).
         """
         spent_us = 0.0
-        for sync in (ruckig.Synchronization.Time, ruckig.Synchronization.No):
+        syncs = (ruckig.Synchronization.No,) if self._sync is ruckig.Synchronization.No else (
+            ruckig.Synchronization.Time, ruckig.Synchronization.No)
+        for sync in syncs:
             self._inp.synchronization = sync
             try:
                 result = self._otg.update(self._inp, self._out)
@@ -156,10 +206,12 @@ class CartesianTrajectory:
         velocity and acceleration (base frame), not yet committed (the envelope may clamp them)."""
         out = self._out
         new_pos = out.new_position
-        p_new = self._p_ref + self._v_ref * self._dt + np.asarray(new_pos[:3])
+        R = self._R_plan
+        p_new = self._p_ref + self._v_ref * self._dt + R @ np.asarray(new_pos[:3])
         vel = np.asarray(out.new_velocity)
-        vel[:3] += self._v_ref
+        vel[:3] = R @ vel[:3] + self._v_ref
         acc = np.asarray(out.new_acceleration)
+        acc[:3] = R @ acc[:3]
         self.R_cmd = matrix_from_rotvec(new_pos[3:]) @ self.R_cmd
         return p_new, vel, acc
 
