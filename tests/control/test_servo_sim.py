@@ -113,8 +113,11 @@ def test_stale_tracking_setpoint_stops_within_the_stopping_distance(arm_factory:
     assert wait_until(lambda: np.linalg.norm(arm.state().T_base_tcp[:3, 3] - goal[:3, 3]) < 1e-3, 1.0)
 
 
-def _approach_hand(arm: ServoArm, *, hand_dy_m: float, near_hand_ok: bool, duration_s: float) -> list[tuple[float, float, float]]:
-    """Aim 5 mm short of a hand point ``hand_dy_m`` ahead; log (distance, speed, factor)."""
+def _approach_hand(arm: ServoArm, *, hand_dy_m: float, near_hand_ok: bool, duration_s: float,
+                   tracking: bool = False) -> list[tuple[float, float, float]]:
+    """Aim 5 mm short of a hand point ``hand_dy_m`` ahead; log (distance, speed, factor).
+    ``tracking`` with ``near_hand_ok``: the grasp approach's motion (planned in the goal's frame,
+    whose approach axis, base x here, lies across the way to the hand)."""
     T0 = arm.state().T_base_tcp.copy()
     hand = T0[:3, 3] + np.array([0.0, hand_dy_m, 0.0])
     arm.set_hand_points(np.array([hand, hand + [0.0, 0.0, 0.05]]), time.monotonic())
@@ -122,7 +125,7 @@ def _approach_hand(arm: ServoArm, *, hand_dy_m: float, near_hand_ok: bool, durat
     t0 = time.monotonic()
     log = []
     while time.monotonic() - t0 < duration_s:
-        arm.move(Motion(goal, stamp_s=time.monotonic(), near_hand_ok=near_hand_ok))
+        arm.move(Motion(goal, stamp_s=time.monotonic(), near_hand_ok=near_hand_ok, tracking=tracking))
         st = arm.state()
         log.append((float(np.linalg.norm(st.T_base_tcp[:3, 3] - hand)), st.tcp_speed_mps, st.speed_factor))
         time.sleep(0.005)
@@ -178,13 +181,29 @@ def test_inside_hand_stop_the_arm_may_still_retreat(arm_factory: ArmFactory) -> 
     assert "hand_retreat" in {e.kind for e in arm.drain_events()}
 
 
-def test_near_hand_ok_lets_the_grasp_pose_creep_in(arm_factory: ArmFactory) -> None:
+@pytest.mark.parametrize("tracking", [False, True])
+def test_near_hand_ok_lets_the_grasp_pose_creep_in(arm_factory: ArmFactory, tracking: bool) -> None:
     arm = arm_factory(safety=ZONE)
-    log = _approach_hand(arm, hand_dy_m=0.05, near_hand_ok=True, duration_s=2.5)
+    log = _approach_hand(arm, hand_dy_m=0.05, near_hand_ok=True, duration_s=2.5, tracking=tracking)
     inside = [(d, s) for d, s, _ in log if d < 0.03]
     assert inside, "the grasp pose must be reachable inside hand_stop_m"
     assert max(s for _, s in inside) <= 0.02 + SPEED_TOL_MPS
     assert min(d for d, _ in inside) < 0.01
+
+
+def test_the_grasp_approach_keeps_the_zones_braking_curve(arm_factory: ArmFactory) -> None:
+    """The grasp approach's motion (tracked, near_hand_ok: planned in the grasp's frame with the way
+    off its approach axis weighted) from 25 cm off a hand: the same speed bounds as any motion."""
+    arm = arm_factory(safety=ZONE)
+    log = _approach_hand(arm, hand_dy_m=0.25, near_hand_ok=True, duration_s=3.0, tracking=True)
+    assert max(s for _, s, _ in log) > 0.2  # it did move fast outside the zone
+    for d, speed, _f in log:
+        if d < 0.2:
+            assert speed <= 0.15 + SPEED_TOL_MPS
+        if 0.03 <= d < 0.1:  # the braking curve, or the creep speed a grasp pose keeps (near_hand_ok)
+            assert speed <= max(0.15 * ((d - 0.03) / 0.17) ** 0.5, 0.02) + SPEED_TOL_MPS
+        if d < 0.03:
+            assert speed <= 0.02 + SPEED_TOL_MPS
 
 
 def test_speed_factor_only_slows(arm_factory: ArmFactory) -> None:
