@@ -90,8 +90,9 @@ class Motion:
     within ``safety.setpoint_max_age_s``. ``v_base_mps``: the target's velocity (m/s, base frame),
     for tracking. ``near_hand_ok`` lifts the hand-zone stop (the grasp pose itself), not the speed
     cap; with ``tracking`` it is the grasp approach, which gets onto the target's approach axis (its
-    z) before it goes in (``control.trajectory.CartesianTrajectory.plan``). ``free_space`` (away from people: the carry, the way home; never a tracking motion) may run
-    at ``control.limits.free_space_speed_mps``. ``speed_factor`` (0..1, above 1 counts as 1)
+    z) before it goes in (``control.trajectory.CartesianTrajectory.plan``). ``free_space`` (away
+    from people: the carry, the way home; never a tracking motion) may run at
+    ``control.limits.free_space_speed_mps``. ``speed_factor`` (0..1, above 1 counts as 1)
     multiplies the envelope's caps, so it can only slow the arm; it belongs to this motion alone.
     ``stop`` ends the motion early (see ``StopCondition``).
 

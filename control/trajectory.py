@@ -41,6 +41,8 @@ MOVING_TARGET_MPS = 1e-3
 # swaying 3 cm at 0.4 Hz, cap 0.15 m/s): 3 mm off the axis (median) 4 cm short of the grasp, against
 # 17 mm on the straight line, for 0.06 s more to get in; 2 made it 9 mm, 8 made it 2 mm for 0.14 s.
 FUNNEL_LATERAL_WEIGHT = 5.0
+# ... on the target frame's axes: x and y across the approach, z along it.
+_FUNNEL_WEIGHTS = np.array([FUNNEL_LATERAL_WEIGHT, FUNNEL_LATERAL_WEIGHT, 1.0])
 
 
 def target_now(p_m: NDArray[np.float64], v_mps: NDArray[np.float64] | None, age_s: float, max_age_s: float,
@@ -95,10 +97,11 @@ class CartesianTrajectory:
         self.R_cmd = np.eye(3)
         self._p_ref = np.zeros(3)
         self._v_ref = np.zeros(3)
-        # The frame the position DoFs are planned in (columns: its axes in the base frame): the
-        # base frame, or a grasp approach's target frame.
+        # A grasp approach (``plan(..., approach=True)`` toward a still target) is planned in the
+        # target's frame (columns: its axes in the base frame), each axis on its own time; any
+        # other motion in the base frame, time-synchronised.
+        self._funnel = False
         self._R_plan = np.eye(3)
-        self._sync = ruckig.Synchronization.Time
         self._last_dir: NDArray[np.float64] | None = None
 
     def reset(self, T_base_tcp: Mat4) -> None:
@@ -131,21 +134,21 @@ class CartesianTrajectory:
         speed_ref = float(np.linalg.norm(v_ref))
         funnel = approach and speed_ref < MOVING_TARGET_MPS
         R_plan = R_target if funnel else np.eye(3)
-        if funnel != (self._sync is ruckig.Synchronization.No):
+        if funnel != self._funnel:
             self._last_dir = None  # a direction kept from the other frame means nothing here
-        self._sync = ruckig.Synchronization.No if funnel else ruckig.Synchronization.Time
-        self._R_plan = R_plan
+        self._funnel, self._R_plan = funnel, R_plan
         v_cmd = R_plan.T @ self.v_cmd[:3]
+        a_cmd = R_plan.T @ self.a_cmd[:3]
         if speed_ref < MOVING_TARGET_MPS:
             # A still target: limits along the straight line to it, so it moves at the cap.
             # Close to it the direction is noise; keep the last limits (scaled to the cap).
             v_ref = np.zeros(3)
             to_go = R_plan.T @ (p_ref - self.p_cmd)
             if float(np.linalg.norm(to_go)) > DIRECTION_MIN_M or self._last_dir is None:
-                self._last_dir = to_go * np.array([FUNNEL_LATERAL_WEIGHT, FUNNEL_LATERAL_WEIGHT, 1.0]) if funnel else to_go
+                self._last_dir = to_go * _FUNNEL_WEIGHTS if funnel else to_go
             lin_lim = np.asarray(axis_limits(self._last_dir, cap_lin_mps))
             if funnel:
-                lin_lim = _within_norm(lin_lim, v_cmd, R_plan.T @ self.a_cmd[:3], self._inp.max_jerk[0], cap_lin_mps)
+                lin_lim = _within_norm(lin_lim, v_cmd, a_cmd, self._inp.max_jerk[0], cap_lin_mps)
         else:
             self._last_dir = None
             if speed_ref > TARGET_VELOCITY_FRACTION * cap_lin_mps:
@@ -158,7 +161,7 @@ class CartesianTrajectory:
         inp.min_velocity = [*(-lin_lim - v_ref).tolist(), *(-a for a in ang_lim)]
         inp.current_position = [*(R_plan.T @ (self.p_cmd - p_ref)).tolist(), 0.0, 0.0, 0.0]
         inp.current_velocity = [*(v_cmd - v_ref).tolist(), *self.v_cmd[3:].tolist()]
-        inp.current_acceleration = [*(R_plan.T @ self.a_cmd[:3]).tolist(), *self.a_cmd[3:].tolist()]
+        inp.current_acceleration = [*a_cmd.tolist(), *self.a_cmd[3:].tolist()]
         inp.target_position = [0.0, 0.0, 0.0, *rot_err.tolist()]
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
@@ -166,8 +169,7 @@ class CartesianTrajectory:
     def plan_brake(self) -> None:
         """Ruckig input that brings the commanded motion to rest within the limits."""
         self._p_ref, self._v_ref = self.p_cmd, np.zeros(3)
-        self._R_plan = np.eye(3)
-        self._sync = ruckig.Synchronization.Time
+        self._funnel, self._R_plan = False, np.eye(3)
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Velocity
         inp.current_position = [0.0] * 6
@@ -186,8 +188,8 @@ class CartesianTrajectory:
         solution, so that is the fallback for the cycle (and a grasp approach's only mode).
         """
         spent_us = 0.0
-        syncs = (ruckig.Synchronization.No,) if self._sync is ruckig.Synchronization.No else (
-            ruckig.Synchronization.Time, ruckig.Synchronization.No)
+        No, Time = ruckig.Synchronization.No, ruckig.Synchronization.Time
+        syncs = (No,) if self._funnel else (Time, No)
         for sync in syncs:
             self._inp.synchronization = sync
             try:
