@@ -273,6 +273,9 @@ def _print_summary(out_dir: Path) -> None:
         why = f" ({t['failure']})" if t.get("failure") else ""
         print(f"trial {t['trial']}: {t['outcome']}{why}; time {time_s}; delivery error {d}; {scores}")
     print(f"run folder: {out_dir}")
+    stopped_by = summary.get("stopped_by") or ""
+    if stopped_by.startswith("signal "):  # the runtime's own handler took it: the run returned, not raised
+        print(f"handover: interrupted ({stopped_by})", file=sys.stderr)
 
 
 def cmd_record(args: argparse.Namespace) -> ExitCode:

@@ -22,6 +22,7 @@ from control.config import (ControlConfig, GripperConfig, RobotConfig, SafetyCon
                             SimRobotConfig)
 from core.configbase import Section, backend_classes, prune
 from core.errors import ConfigError
+from handover import interrupts
 from perception.config import CamerasConfig, PerceptionConfig, ScriptedCamerasConfig
 from sim.config import ScriptedConfig, SimConfig
 
@@ -339,5 +340,7 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
 
 
 def dump_config(cfg: HandoverConfig) -> str:
-    """The resolved config as YAML (written into every run folder)."""
-    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+    """The resolved config as YAML (written into every run folder). A signal meanwhile is raised
+    after the dump: pydantic would swallow one raised in its union discriminators."""
+    with interrupts.deferred():
+        return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

@@ -8,8 +8,12 @@ signal that came while the modules loaded or the config was read still ends the 
 
 from __future__ import annotations
 
+import functools
 import signal
+import sys
 import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 _lock = threading.Lock()
 _held = True
@@ -35,9 +39,21 @@ def _on_signal(signum: int, _frame: object) -> None:
     raise Interrupted(reason)
 
 
+def _quiet_about_interrupts(unraisable: sys.UnraisableHookArgs, *,
+                            then: Callable[[sys.UnraisableHookArgs], object]) -> None:
+    """A signal raised inside a finalizer is recorded in ``_raised`` and stops the run there; the
+    traceback CPython would print for it says nothing to the user. Anything else goes to ``then``."""
+    if isinstance(unraisable.exc_value, Interrupted):
+        return
+    then(unraisable)
+
+
 def install() -> None:
     """Catch SIGINT and SIGTERM, holding them until ``deliver``. Never raises (off the main thread,
     an embedding program's handlers are kept)."""
+    hook = sys.unraisablehook
+    if getattr(hook, "func", None) is not _quiet_about_interrupts:  # installing twice wraps once
+        sys.unraisablehook = functools.partial(_quiet_about_interrupts, then=hook)
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             signal.signal(sig, _on_signal)
@@ -53,6 +69,21 @@ def deliver() -> None:
         reason, _pending = _pending, None
     if reason is not None:
         raise Interrupted(reason)
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """Hold signals for the block, then raise one that came meanwhile (if signals were being raised
+    before it). For code that would swallow the exception: pydantic turns one raised inside a
+    discriminator into a serializer warning, and the run went on as if no signal had come."""
+    global _held
+    with _lock:
+        was_held, _held = _held, True
+    try:
+        yield
+    finally:
+        if not was_held:
+            deliver()
 
 
 def take_raised() -> str | None:

@@ -205,7 +205,16 @@ def test_a_signal_a_finalizer_swallowed_still_stops_the_run(tmp_path: Path, monk
     interrupts.deliver()
     try:
         SwallowsASignal()
-        assert swallowed == ["Interrupted"]
+        # CPython's traceback for it is not printed (it told the user nothing); other errors in a
+        # finalizer still reach the hook that was there before.
+        assert swallowed == [] and interrupts._raised == "signal SIGINT"
+
+        class Fails:
+            def __del__(self) -> None:
+                raise RuntimeError("a finalizer's own bug")
+
+        Fails()
+        assert swallowed == ["RuntimeError"]
         rt, _, records = make_runtime(tmp_path, [], behaviour="never")
         t0 = time.monotonic()
         code = asyncio.run(rt.run())
@@ -216,3 +225,28 @@ def test_a_signal_a_finalizer_swallowed_still_stops_the_run(tmp_path: Path, monk
     assert code == ExitCode.TASK_FAILED and time.monotonic() - t0 < 5.0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stopped_by"] == "signal SIGINT" and summary["trials"] == []
+
+
+def test_a_signal_in_a_deferred_block_is_raised_after_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The config dump defers signals: pydantic turned one raised in its discriminator into a
+    warning, and the run went on with no word that it was interrupted."""
+    from handover import interrupts
+    from handover.config import HandoverConfig, dump_config
+
+    monkeypatch.setattr(interrupts, "_held", False)
+    monkeypatch.setattr(interrupts, "_pending", None)
+    monkeypatch.setattr(interrupts, "_raised", None)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    reached_the_end = False
+    try:
+        interrupts.install()
+        with pytest.raises(interrupts.Interrupted, match="SIGTERM"), interrupts.deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(100_000):  # the handler runs here and holds the signal
+                pass
+            assert "robot:" in dump_config(HandoverConfig())  # nested: still held, nothing raised
+            reached_the_end = True
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    assert reached_the_end and interrupts._held is False
