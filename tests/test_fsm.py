@@ -21,7 +21,7 @@ from handover.fsm import STATES, HandoverTask, mermaid_diagram
 from core.geometry import pose_from_vector
 from core.latest import Latest
 from handover.records import RunRecords
-from core.types import HandoverTarget
+from core.types import HandoverTarget, Mat4
 from tests.fakes import FakeArm, FakeGripper, side_grasp_target
 
 OBJECT_P = np.array([0.60, 0.0, 0.35])
@@ -576,11 +576,22 @@ async def test_the_set_down_opens_only_after_the_control_loop_stopped_the_arm_on
     assert arm.motions[last + 1:] and arm.motions[-1].speed_factor == 1.0
 
 
-def _targets_from(task_state: str, marks: dict[str, int]) -> Callable[[HandoverTask, FakeArm], None]:
-    """A ``during`` hook that notes how many setpoints the arm had when ``task_state`` began."""
+def _targets_by_state(log: list[tuple[str, Mat4]]) -> Callable[[HandoverTask, FakeArm], None]:
+    """A ``during`` hook that has the arm note the task's state with every motion it takes from then
+    on. (Polling the state, as this test once did, raced: the state changes before its entry
+    callback commands the motion, and a poll in between counted the last standoff pose as homing's.)"""
     def during(task: HandoverTask, arm: FakeArm) -> None:
-        if task.state == task_state and task_state not in marks:
-            marks[task_state] = len(arm.targets)
+        if log or getattr(arm, "_notes_states", False):
+            return
+        move = arm.move
+
+        def noted(motion: Motion) -> Mat4:
+            accepted = move(motion)
+            log.append((task.state, arm.targets[-1][0]))
+            return accepted
+
+        arm.move = noted  # type: ignore[method-assign]
+        arm._notes_states = True  # type: ignore[attr-defined]
     return during
 
 
@@ -591,14 +602,14 @@ async def test_an_abort_at_the_standoff_goes_straight_home(tmp_path: Path) -> No
     def swaying(t: float, i: int):
         sway = 0.05 * np.sin(2 * np.pi * 2.0 * t)
         return side_grasp_target(OBJECT_P + np.array([0, sway, 0]), t_s=time.monotonic(), frame_index=i)
-    marks: dict[str, int] = {}
-    out, path, arm, _, _ = await run(tmp_path, swaying, during=_targets_from("homing", marks),
+    moves: list[tuple[str, Mat4]] = []
+    out, path, arm, _, _ = await run(tmp_path, swaying, during=_targets_by_state(moves),
                                      stable_time_s=10.0, approach_timeout_s=3.0)
     assert path[-3:] == ["aborted", "homing", "done"] and "standoff" in path
     home = pose_from_vector(TaskConfig().home_pose)
-    homing_targets = [T for T, _ in arm.targets[marks["homing"] - 1:]]
-    assert all(np.allclose(T[:3, 3], home[:3, 3]) for T in homing_targets[-1:])
-    assert len({tuple(np.round(T[:3, 3], 4)) for T in homing_targets}) == 1  # home, and nothing before it
+    homing_targets = [T for state, T in moves if state == "homing"]
+    assert homing_targets and [state for state, _ in moves[-len(homing_targets):]] == ["homing"] * len(homing_targets)
+    assert {tuple(np.round(T[:3, 3], 4)) for T in homing_targets} == {tuple(np.round(home[:3, 3], 4))}  # home, nothing before
 
 
 async def test_after_a_drop_in_the_retract_the_backout_ends_at_the_standoff_distance(tmp_path: Path) -> None:
