@@ -410,14 +410,6 @@ class ServoArm(Arm):
             return True
         return False
 
-    @staticmethod
-    def _far_from_people(sp: _Setpoint) -> bool:
-        """A free-space motion, or a guarded one (with a stop condition: the set-down's contact
-        with the table): these run at ``free_space_accel_mps2``. The descent that takes over from
-        the carry within a couple of centimetres of the pose above brakes the carry's speed with
-        it, so an object whose foot meets the table early meets it slower."""
-        return sp.free_space or sp.motion.stop is not None
-
     def _step_trajectory(self, sp: _Setpoint | None, brake: bool, caps: _Caps, now: float) -> tuple[ruckig.Result, float]:
         """Stage "Ruckig step": toward the motion's target (moved on by its velocity to now), or to
         rest; a step without a profile brakes instead, and a brake without one is a fault."""
@@ -430,7 +422,7 @@ class ServoArm(Arm):
             # The grasp approach (a tracked grasp pose) gets onto its approach axis before it goes in.
             traj.plan(p_ref, v_ref, sp.R, caps.lin_mps, caps.ang_rps,
                       approach=sp.motion.tracking and sp.motion.near_hand_ok,
-                      accel_mps2=self._ccfg.limits.free_space_accel_mps2 if self._far_from_people(sp) else None)
+                      accel_mps2=self._ccfg.limits.free_space_accel_mps2 if sp.free_space else None)
         result, ruckig_us = traj.update()
         if result is None:
             self._events.add("trajectory_error", "the trajectory generator found no profile; braking")
