@@ -532,6 +532,8 @@ def test_the_reaction_allowance_follows_the_present_acceleration(arm_factory: Ar
     assert arm.hand_zone.reaction_time_s(v, np.zeros(3)) == pytest.approx(a / j + 2 * dt)  # cruising at the cap
     assert arm.hand_zone.reaction_time_s(v, np.array([-a, 0.0, 0.0])) == pytest.approx(2 * dt)  # braking already
     assert arm.hand_zone.reaction_time_s(v, np.array([0.0, a, 0.0])) == pytest.approx(a / j + 2 * dt)  # sideways: none along
+    fast = lim.free_space_accel_mps2  # a carry speeding up harder takes longer to turn round
+    assert arm.hand_zone.reaction_time_s(v, np.array([fast, 0.0, 0.0])) == pytest.approx((a + fast) / j + 2 * dt)
 
 
 def _closest_to_a_hand_reaching_in(arm: ServoArm) -> float:
