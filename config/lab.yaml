@@ -244,8 +244,7 @@ control:
   limits:
     max_speed_mps: 0.6           # top speed of the motions toward a person: approach, grasp, retract (m/s)
     free_space_speed_mps: 1.0    # top speed of the carry and the way home (m/s); the hand zone still caps it near a hand
-    max_accel_mps2: 2.5          # acceleration of the motions toward a person, and of every brake (m/s^2)
-    free_space_accel_mps2: 4.0   # acceleration of the carry and the way home (m/s^2)
+    max_accel_mps2: 2.5          # Cartesian acceleration limit (m/s^2)
     max_jerk_mps3: 30.0          # Cartesian jerk limit (m/s^3)
     max_angular_speed_rps: 1.5   # rotation speed limit (rad/s)
     max_angular_accel_rps2: 4.0  # rotation acceleration limit (rad/s^2)

@@ -77,13 +77,7 @@ class MotionLimits(Section):
     # a UR5's practical Cartesian limit. The hand zone's braking curve still caps every motion
     # near a hand (it allows 1 m/s only from about 0.6 m away with the defaults).
     free_space_speed_mps: float = Field(default=1.0, gt=0, le=1.5)
-    # The linear acceleration of the motions toward a person (and of every brake: the hand zone's
-    # braking assumptions rest on it) ...
     max_accel_mps2: float = Field(default=2.5, gt=0, le=10)
-    # ... and of the free-space motions (the carry, the way home), within a UR5's reach with a
-    # handover payload. Near a hand the braking curve caps their speed as before, and the zone
-    # counts the reaction time from this acceleration.
-    free_space_accel_mps2: float = Field(default=4.0, gt=0, le=10)
     max_jerk_mps3: float = Field(default=30.0, gt=0, le=500)
     max_angular_speed_rps: float = Field(default=1.5, gt=0, le=3.2)
     max_angular_accel_rps2: float = Field(default=4.0, gt=0, le=30)

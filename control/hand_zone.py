@@ -86,8 +86,7 @@ class HandZone:
         lim = self._lim
         speed = float(np.linalg.norm(v_mps))
         a_along = float(np.dot(a_mps2, v_mps)) / speed if speed > 1e-9 else float(np.linalg.norm(a_mps2))
-        # A free-space motion may accelerate harder than it brakes: ramping out from that takes longer.
-        a_along = min(max(a_along, -lim.max_accel_mps2), max(lim.max_accel_mps2, lim.free_space_accel_mps2))
+        a_along = min(max(a_along, -lim.max_accel_mps2), lim.max_accel_mps2)
         return (lim.max_accel_mps2 + a_along) / lim.max_jerk_mps3 + 2.0 * self.dt_s
 
     def cap_mps(

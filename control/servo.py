@@ -421,8 +421,7 @@ class ServoArm(Arm):
                                       self._scfg.setpoint_max_age_s, self._box_lo, self._box_hi)
             # The grasp approach (a tracked grasp pose) gets onto its approach axis before it goes in.
             traj.plan(p_ref, v_ref, sp.R, caps.lin_mps, caps.ang_rps,
-                      approach=sp.motion.tracking and sp.motion.near_hand_ok,
-                      accel_mps2=self._ccfg.limits.free_space_accel_mps2 if sp.free_space else None)
+                      approach=sp.motion.tracking and sp.motion.near_hand_ok)
         result, ruckig_us = traj.update()
         if result is None:
             self._events.add("trajectory_error", "the trajectory generator found no profile; braking")

@@ -88,8 +88,6 @@ class CartesianTrajectory:
         self._inp = ruckig.InputParameter(6)
         self._out = ruckig.OutputParameter(6)
         self._otg = ruckig.Ruckig(6, dt_s)
-        self._accel_mps2 = limits.max_accel_mps2
-        self._ang_accel_rps2 = limits.max_angular_accel_rps2
         self._inp.max_acceleration = [limits.max_accel_mps2] * 3 + [limits.max_angular_accel_rps2] * 3
         self._inp.max_jerk = [limits.max_jerk_mps3] * 3 + [limits.max_angular_jerk_rps3] * 3
         self._inp.max_velocity = [cap_lin_mps] * 3 + [cap_ang_rps] * 3
@@ -121,12 +119,8 @@ class CartesianTrajectory:
         return T
 
     def plan(self, p_ref: NDArray[np.float64], v_ref: NDArray[np.float64], R_target: NDArray[np.float64],
-             cap_lin_mps: float, cap_ang_rps: float, *, approach: bool = False,
-             accel_mps2: float | None = None) -> None:
+             cap_lin_mps: float, cap_ang_rps: float, *, approach: bool = False) -> None:
         """Ruckig input toward a target at ``p_ref`` moving at ``v_ref``, within the caps.
-
-        ``accel_mps2``: the linear acceleration limit of this motion (a free-space motion's);
-        None: ``max_accel_mps2``. A brake always uses ``max_accel_mps2``.
 
         ``approach`` (a still grasp target, approach axis ``R_target``'s z): the position is
         planned in the target's frame, each axis on its own time, with limits that weight the way
@@ -162,7 +156,6 @@ class CartesianTrajectory:
                 v_ref = v_ref * (TARGET_VELOCITY_FRACTION * cap_lin_mps / speed_ref)
             lin_lim = np.asarray(tracking_axis_limits(v_ref, cap_lin_mps))
         self._p_ref, self._v_ref = p_ref, v_ref
-        inp.max_acceleration = [accel_mps2 or self._accel_mps2] * 3 + [self._ang_accel_rps2] * 3
         inp.control_interface = ruckig.ControlInterface.Position
         inp.max_velocity = [*(lin_lim - v_ref).tolist(), *ang_lim]
         inp.min_velocity = [*(-lin_lim - v_ref).tolist(), *(-a for a in ang_lim)]
@@ -178,7 +171,6 @@ class CartesianTrajectory:
         self._p_ref, self._v_ref = self.p_cmd, np.zeros(3)
         self._funnel, self._R_plan = False, np.eye(3)
         inp = self._inp
-        inp.max_acceleration = [self._accel_mps2] * 3 + [self._ang_accel_rps2] * 3
         inp.control_interface = ruckig.ControlInterface.Velocity
         inp.current_position = [0.0] * 6
         inp.current_velocity = self.v_cmd.tolist()

@@ -445,41 +445,6 @@ def test_free_space_motion_from_its_top_speed_brakes_for_a_hand_at_the_braking_d
     assert min(dist) >= 0.02 - 1e-4
 
 
-def test_free_space_motions_accelerate_harder_and_every_brake_stays_at_max_accel(arm_factory: ArmFactory) -> None:
-    """A carry (free space) accelerates at ``free_space_accel_mps2``, a motion toward a person at
-    ``max_accel_mps2``; a hold from the carry's full acceleration brakes at ``max_accel_mps2``, the
-    deceleration the hand zone's braking assumptions rest on."""
-    arm = arm_factory()
-    lim = arm._ccfg.limits
-    assert lim.free_space_accel_mps2 > lim.max_accel_mps2
-    T_start = offset(arm.state().T_base_tcp, [0.0, 0.0, 0.0])
-    T_start[:3, 3] = [0.15, 0.45, 0.30]
-    direction = np.array([0.5, -0.8, 0.0]) / np.linalg.norm([0.5, -0.8, 0.0])
-
-    def accelerations(free_space: bool, hold_after_s: float | None) -> np.ndarray:
-        """The commanded acceleration on each axis, signed along the motion, at every poll, from
-        rest at the start (the limits are per axis)."""
-        arm.move(Motion(T_start, stamp_s=time.monotonic(), free_space=True))
-        assert wait_until(lambda: arm.state().settled and np.linalg.norm(arm.state().T_base_tcp[:3, 3] - T_start[:3, 3]) < 1e-3, 4.0)
-        arm.move(Motion(offset(T_start, list(0.9 * direction)), stamp_s=time.monotonic(), free_space=free_space))
-        out, t0 = [], time.monotonic()
-        while time.monotonic() - t0 < 0.8:
-            if hold_after_s is not None and time.monotonic() - t0 >= hold_after_s:
-                arm.hold()
-                hold_after_s = None
-            out.append(arm._traj.a_cmd[:3] * np.sign(direction))
-            time.sleep(0.002)
-        return np.array(out)[:, :2]  # the axes the motion runs on
-
-    toward_person = accelerations(False, None)
-    carry = accelerations(True, None)
-    assert toward_person.max() == pytest.approx(lim.max_accel_mps2, rel=0.02)
-    assert carry.max() == pytest.approx(lim.free_space_accel_mps2, rel=0.02)
-    held = accelerations(True, 0.15)  # at full acceleration: 0.13 s of jerk ramp to 4 m/s^2
-    assert held.max() > 0.9 * lim.free_space_accel_mps2
-    assert held.min() == pytest.approx(-lim.max_accel_mps2, rel=0.02)
-
-
 def test_a_carry_away_from_the_hand_runs_faster_and_turned_back_still_stops_short_of_it(arm_factory: ArmFactory) -> None:
     """Away from a hand, outside its zone, the cap is braking at the arm's own deceleration limit,
     not the gentler one kept for motions toward it; should the motion turn back at that speed, the
@@ -532,8 +497,6 @@ def test_the_reaction_allowance_follows_the_present_acceleration(arm_factory: Ar
     assert arm.hand_zone.reaction_time_s(v, np.zeros(3)) == pytest.approx(a / j + 2 * dt)  # cruising at the cap
     assert arm.hand_zone.reaction_time_s(v, np.array([-a, 0.0, 0.0])) == pytest.approx(2 * dt)  # braking already
     assert arm.hand_zone.reaction_time_s(v, np.array([0.0, a, 0.0])) == pytest.approx(a / j + 2 * dt)  # sideways: none along
-    fast = lim.free_space_accel_mps2  # a carry speeding up harder takes longer to turn round
-    assert arm.hand_zone.reaction_time_s(v, np.array([fast, 0.0, 0.0])) == pytest.approx((a + fast) / j + 2 * dt)
 
 
 def _closest_to_a_hand_reaching_in(arm: ServoArm) -> float:
