@@ -275,7 +275,11 @@ def _print_summary(out_dir: Path) -> None:
     print(f"run folder: {out_dir}")
     stopped_by = summary.get("stopped_by") or ""
     if stopped_by.startswith("signal "):  # the runtime's own handler took it: the run returned, not raised
-        print(f"handover: interrupted ({stopped_by})", file=sys.stderr)
+        _say_interrupted(stopped_by)
+
+
+def _say_interrupted(reason: str) -> None:
+    print(f"handover: interrupted ({reason})", file=sys.stderr)
 
 
 def cmd_record(args: argparse.Namespace) -> ExitCode:
@@ -366,7 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             interrupts.deliver()
         return int(args.func(args))
     except KeyboardInterrupt as exc:
-        print(f"handover: interrupted ({exc or 'signal SIGINT'})", file=sys.stderr)
+        _say_interrupted(str(exc) or "signal SIGINT")
         return int(ExitCode.TASK_FAILED)
     except Exception as exc:
         code = exit_code_for(exc)

@@ -580,8 +580,10 @@ def _targets_by_state(log: list[tuple[str, Mat4]]) -> Callable[[HandoverTask, Fa
     """A ``during`` hook that has the arm note the task's state with every motion it takes from then
     on. (Polling the state, as this test once did, raced: the state changes before its entry
     callback commands the motion, and a poll in between counted the last standoff pose as homing's.)"""
+    wrapped: list[bool] = []
+
     def during(task: HandoverTask, arm: FakeArm) -> None:
-        if log or getattr(arm, "_notes_states", False):
+        if wrapped:
             return
         move = arm.move
 
@@ -591,7 +593,7 @@ def _targets_by_state(log: list[tuple[str, Mat4]]) -> Callable[[HandoverTask, Fa
             return accepted
 
         arm.move = noted  # type: ignore[method-assign]
-        arm._notes_states = True  # type: ignore[attr-defined]
+        wrapped.append(True)
     return during
 
 

@@ -236,6 +236,7 @@ def test_a_signal_in_a_deferred_block_is_raised_after_it(monkeypatch: pytest.Mon
     monkeypatch.setattr(interrupts, "_held", False)
     monkeypatch.setattr(interrupts, "_pending", None)
     monkeypatch.setattr(interrupts, "_raised", None)
+    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)  # install() wraps it: put it back after
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     reached_the_end = False
     try:
