@@ -89,6 +89,31 @@ class HandZone:
         a_along = min(max(a_along, -lim.max_accel_mps2), lim.max_accel_mps2)
         return (lim.max_accel_mps2 + a_along) / lim.max_jerk_mps3 + 2.0 * self.dt_s
 
+    def ramp_out_gain_mps(self, v_mps: NDArray[np.float64], a_mps2: NDArray[np.float64]) -> float:
+        """Speed (m/s, >= 0) the motion gains before it can start to slow: Ruckig's limits are
+        per axis, and an axis accelerating in its direction of motion goes on speeding up by
+        a_i^2 / 2 j while its acceleration ramps out. On a diagonal at full acceleration that is
+        sqrt(3) a^2 / 2 j (0.18 m/s with the defaults), added to the speed the arm had when the
+        hand zone first asked it to slow."""
+        a = np.asarray(a_mps2, dtype=np.float64)
+        v = np.asarray(v_mps, dtype=np.float64)
+        g = np.where(a * v >= 0.0, a * np.abs(a) / (2.0 * self._lim.max_jerk_mps3), 0.0)
+        return max(0.0, float(np.linalg.norm(v + g)) - float(np.linalg.norm(v)))
+
+    def _curve_mps(self, d_eff_m: float, gain_mps: float, top_mps: float, brake_decel_mps2: float,
+                   near_hand_ok: bool) -> float:
+        """The braking curve's speed at ``d_eff_m`` less ``gain_mps``, the speed the arm still gains
+        before it slows (so the speed it reaches meets the curve), at most ``top_mps``. Where the
+        curve does not bind, the gain takes nothing: the motion's own limit holds it."""
+        scfg = self._scfg
+        curve = hand_speed_cap_mps(
+            d_eff_m, max_speed_mps=top_mps + gain_mps, slow_zone_m=scfg.hand_slow_zone_m,
+            slow_speed_mps=scfg.hand_slow_speed_mps, stop_m=scfg.hand_stop_m, brake_decel_mps2=brake_decel_mps2)
+        cap = min(top_mps, max(0.0, curve - gain_mps))
+        if near_hand_ok:
+            cap = max(cap, min(scfg.near_hand_speed_mps, scfg.hand_slow_speed_mps, top_mps))
+        return cap
+
     def cap_mps(
         self,
         hand: HandPoints | None,
@@ -116,7 +141,12 @@ class HandZone:
         scfg = self._scfg
         d = nearest_distance_m(p_cmd, hand.points_base)
         self._update_approach(hand, p_cmd, d)
-        speed = float(np.linalg.norm(v_cmd))
+        gain_mps = self.ramp_out_gain_mps(v_cmd, a_cmd)
+        # The fastest the arm goes before a deceleration takes hold: the way it covers meanwhile,
+        # and the speed the braking curve must hold, are from this, not from the present speed.
+        # Without the gain a hand seen ahead of a carry accelerating on a diagonal, where the
+        # curve allowed its present speed, was met inside the zone at 0.32 m/s against 0.25.
+        speed = float(np.linalg.norm(v_cmd)) + gain_mps
         t_react_s = self.reaction_time_s(v_cmd, a_cmd)
         age_s = now_s - hand.stamp_s
         # The hand seen age_s ago has come on since, and keeps coming while the arm reacts and
@@ -124,16 +154,7 @@ class HandZone:
         # standoff at 0.37 m/s, and the pad came within 9 mm of a finger (bench seed 0, trial 8).
         hand_way_m = self.hand_approach_mps * (max(0.0, age_s) + t_react_s + speed / self._lim.max_accel_mps2)
         d_eff = d - speed * t_react_s - hand_way_m
-        cap = hand_speed_cap_mps(
-            d_eff,
-            max_speed_mps=top_mps,
-            slow_zone_m=scfg.hand_slow_zone_m,
-            slow_speed_mps=scfg.hand_slow_speed_mps,
-            stop_m=scfg.hand_stop_m,
-            near_hand_ok=near_hand_ok,
-            near_hand_speed_mps=scfg.near_hand_speed_mps,
-            brake_decel_mps2=scfg.hand_brake_decel_mps2,
-        )
+        cap = self._curve_mps(d_eff, gain_mps, top_mps, scfg.hand_brake_decel_mps2, near_hand_ok)
         if p_target is not None and d_eff >= scfg.hand_slow_zone_m and cap < top_mps and \
                 is_retreat(p_cmd, p_target, d, hand.points_base, min_gain=0.0):
             # Outside the zone, on a way that does not close on the hand: the cap is the speed from
@@ -143,9 +164,7 @@ class HandZone:
             # toward the hand, that guarantee still holds; the gentler curve takes over again from
             # the next cycle. Without this the carry to the table, sideways and away from the
             # person, ran at 0.6-0.8 m/s with their hand 0.35-0.6 m from it.
-            recede_cap = hand_speed_cap_mps(
-                d_eff, max_speed_mps=top_mps, slow_zone_m=scfg.hand_slow_zone_m, slow_speed_mps=scfg.hand_slow_speed_mps,
-                stop_m=scfg.hand_stop_m, brake_decel_mps2=self._lim.max_accel_mps2)
+            recede_cap = self._curve_mps(d_eff, gain_mps, top_mps, self._lim.max_accel_mps2, False)
             if recede_cap > cap:
                 cap = recede_cap
                 self._events.add("hand_receding", f"not closing on the hand: up to {cap:.3f} m/s, {d:.3f} m from it",

@@ -477,8 +477,9 @@ def test_a_carry_away_from_the_hand_runs_faster_and_turned_back_still_stops_shor
         return hand_speed_cap_mps(d, max_speed_mps=1.0, slow_zone_m=scfg.hand_slow_zone_m,
                                   slow_speed_mps=scfg.hand_slow_speed_mps, stop_m=scfg.hand_stop_m,
                                   brake_decel_mps2=scfg.hand_brake_decel_mps2)
-    # On the way out it went faster than a motion toward the hand may there.
-    assert max(s - gentle(d) for d, s in log[:t_turn] if 0.2 <= d <= 0.45) > 0.05
+    # On the way out it went faster than a motion toward the hand may there (by 4 cm/s or more
+    # while it still speeds up there: the speed it gains ramping its acceleration out counts too).
+    assert max(s - gentle(d) for d, s in log[:t_turn] if 0.2 <= d <= 0.45) > 0.03
     assert max(s for _, s in log) <= 1.0 + SPEED_TOL_MPS
     back = log[t_turn:]
     assert all(s <= 0.25 + SPEED_TOL_MPS for d, s in back if d <= scfg.hand_slow_zone_m)
