@@ -129,12 +129,14 @@ class HandZone:
         """The TCP speed cap (m/s, at most ``top_mps``) for the commanded motion at ``p_cmd``.
 
         Distance from the commanded TCP, less the way it goes before a deceleration can start
-        (``reaction_time_s``) and less the way the hand comes toward it (``hand_approach_mps``)
-        from when its points were seen until the arm could have stopped at ``max_accel_mps2``;
-        outside the zone the cap is the speed that can still brake to the
-        zone's speed at its edge (at ``hand_brake_decel_mps2``; a move receding from the hand, at
-        the arm's own ``max_accel_mps2``). The motion's own top speed is the ceiling. ``p_target``
-        is the motion's target (None while braking): a move away from the hand keeps the zone's speed.
+        (``reaction_time_s``, at the speed it reaches meanwhile: ``ramp_out_gain_mps``) and less
+        the way the hand comes toward it (``hand_approach_mps``) from when its points were seen
+        until the arm could have stopped at ``max_accel_mps2``. Outside the zone the cap is the
+        speed that can still brake to the zone's speed at its edge (at ``hand_brake_decel_mps2``;
+        a move receding from the hand, at the arm's own ``max_accel_mps2``), less the speed the
+        arm still gains before it slows. The motion's own top speed is the ceiling. ``p_target``
+        is the motion's target (None while braking): a move away from the hand keeps the zone's
+        speed.
         """
         if hand is None:
             return top_mps
