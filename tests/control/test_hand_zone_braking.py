@@ -16,6 +16,7 @@ import pytest
 from control.config import MotionLimits, SafetyConfig
 from control.hand_zone import HandPoints, HandZone
 from control.safety import EventLog
+from control.servo import MIN_CAP_MPS
 from control.trajectory import CartesianTrajectory
 
 DT_S = 1.0 / 125
@@ -61,14 +62,14 @@ def _meet(direction: list[float], switch_cycle: int, *, seen_behind_first: bool)
     target_m = START_M + 2.0 * u
     hand_m = START_M - 0.15 * u  # behind the carry: it recedes
     appeared_m, top_in_zone, closest = np.nan, 0.0, np.inf
-    for k in range(int(3.0 / DT_S)):
+    for k in range(int(4.0 / DT_S)):
         now_s = clock[0] = k * DT_S
         if k == switch_cycle:
             appeared_m = _legal_distance_m(traj, u, -1.0 if seen_behind_first else 1.0, target_m, now_s, lim, scfg)
             hand_m = traj.p_cmd + appeared_m * u
             zone = HandZone(lim, scfg, DT_S, EventLog(1.0, lambda: clock[0]))  # a new hand: no speed of its own
         cap = _cap(zone, traj, hand_m, target_m, now_s)
-        if cap < 1e-3:
+        if cap < MIN_CAP_MPS:  # as the servo's watchdog stage: no speed left, brake
             traj.plan_brake()
         else:
             traj.plan(target_m, np.zeros(3), np.eye(3), cap, 1.5)
@@ -88,14 +89,15 @@ def _meet(direction: list[float], switch_cycle: int, *, seen_behind_first: bool)
 @pytest.mark.parametrize("name", list(DIRECTIONS))
 @pytest.mark.parametrize("seen_behind_first", [False, True], ids=["ahead", "turned-toward"])
 def test_a_hand_on_the_path_of_an_accelerating_carry_is_met_at_the_zones_speed(name: str, seen_behind_first: bool) -> None:
-    """At every cycle of the carry's speed-up (0.4 s: past 0.7 m/s), on a straight line and on
-    diagonals (where Ruckig's per-axis limits give sqrt(2) and sqrt(3) times the acceleration, and
-    the speed the arm gains while ramping its acceleration out), the zone's edge is crossed at its
-    speed and the arm stops short of ``hand_stop_m``. Without the ramp-out gain a hand appearing at
-    the zone's edge ahead of an arm at 0.2 m/s, accelerating, was met at 0.32 m/s."""
+    """At every other cycle of the carry's speed-up (0.4 s: past 0.7 m/s), and now and then while
+    it cruises after, on a straight line and on diagonals (where Ruckig's per-axis limits give
+    sqrt(2) and sqrt(3) times the acceleration, and the speed the arm gains while ramping its
+    acceleration out), the zone's edge is crossed at its speed and the arm stops short of
+    ``hand_stop_m``. Without the ramp-out gain a hand appearing at the zone's edge ahead of an arm
+    at 0.17 m/s, still speeding up on all three axes, was met at 0.325 m/s."""
     scfg = SafetyConfig()
     worst_speed, closest = 0.0, np.inf
-    for k in range(2, 50, 2):
+    for k in [*range(2, 50, 2), *range(60, 260, 40)]:  # the speed-up, then cruising at the cap
         appeared_m, top, near = _meet(DIRECTIONS[name], k, seen_behind_first=seen_behind_first)
         if seen_behind_first and appeared_m < scfg.hand_slow_zone_m + 1e-3:
             continue  # the receding curve starts outside the zone; inside it the retreat rule holds
