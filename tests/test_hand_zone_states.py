@@ -83,7 +83,9 @@ class NeverHolds:
         return GripResult(object_detected=False, width_m=0.0)
 
 
-def _run(tmp_path: Path, follow_after: str) -> tuple[ExitCode, list[tuple[str, float]], dict]:
+def _run(tmp_path: Path, follow_after: str) -> tuple[ExitCode, list[tuple[str, float, float, float, float]], dict]:
+    """The trial, and (state, measured TCP speed, distance from the TCP of the last perception
+    result, commanded speed, speed factor) about every 4 ms while the hand follows."""
     cfg = load_config(None, ["cameras.type=scripted", "perception.type=scripted", "robot.type=sim", "gripper.type=sim",
                              "scripted.delay_s=0.1", "task.max_grasp_retries=0"])
     cell = build_cell(cfg, clock=time.monotonic)
@@ -95,7 +97,7 @@ def _run(tmp_path: Path, follow_after: str) -> tuple[ExitCode, list[tuple[str, f
         cell.gripper = NeverHolds(cell.gripper)  # type: ignore[assignment]
     records = RunRecords(tmp_path, cfg, command="test")
     rt = Runtime(cfg, cell, records)
-    samples: list[tuple[str, float, float]] = []
+    samples: list[tuple[str, float, float, float, float]] = []
     stop = threading.Event()
 
     def watch() -> None:
@@ -103,8 +105,11 @@ def _run(tmp_path: Path, follow_after: str) -> tuple[ExitCode, list[tuple[str, f
             task = rt._task
             if task is not None and person.following and person._prev is not None:
                 st = cell.arm.state()
+                # The commanded speed and the hand zone's factor too: they say whether an overspeed
+                # came from the cap or from the (kinematic) arm catching up with its command.
                 samples.append((task.state, st.tcp_speed_mps,
-                                float(np.linalg.norm(st.T_base_tcp[:3, 3] - person._prev))))
+                                float(np.linalg.norm(st.T_base_tcp[:3, 3] - person._prev)),
+                                float(np.linalg.norm(cell.arm._traj.v_cmd[:3])), st.speed_factor))
             time.sleep(0.004)
 
     th = threading.Thread(target=watch, daemon=True)
@@ -115,7 +120,7 @@ def _run(tmp_path: Path, follow_after: str) -> tuple[ExitCode, list[tuple[str, f
         stop.set()
         th.join(1.0)
         records.close()
-    return code, [(s, v) for s, v, _ in samples], cell.arm.stats()
+    return code, samples, cell.arm.stats()
 
 
 @pytest.mark.parametrize("follow_after, states", [
@@ -128,16 +133,19 @@ def test_a_person_who_follows_the_retreating_arm_slows_it_in_every_state(tmp_pat
     zone_mps = cfg.safety.hand_slow_speed_mps
     assert zone_mps < 0.5 * cfg.safety.max_tcp_speed_mps  # else the test could not tell
     code, samples, _ = _run(tmp_path, follow_after)
-    seen = {s for s, _ in samples}
+    seen = {r[0] for r in samples}
     for state in states:
         assert state in seen, f"the trial never reached {state} with the hand following (states: {sorted(seen)})"
-        speeds = [v for s, v in samples if s == state]
+        rows = [r for r in samples if r[0] == state]
+        speeds = [r[1] for r in rows]
         # The arm did move in that state (it is not merely stopped) ...
         assert max(speeds) > 0.02, f"{state}: the arm never moved"
         # ... and never faster than the hand zone's speed with the hand FOLLOW_M behind it.
+        _, v, d, v_cmd, factor = max(rows, key=lambda r: r[1])
         assert max(speeds) <= zone_mps * SPEED_TOL, (
-            f"{state}: TCP at {max(speeds):.3f} m/s with a hand {FOLLOW_M * 100:.0f} cm away "
-            f"(the zone's speed is {zone_mps} m/s)")
+            f"{state}: TCP at {v:.3f} m/s with a hand {FOLLOW_M * 100:.0f} cm away "
+            f"(the zone's speed is {zone_mps} m/s; commanded {v_cmd:.3f} m/s, speed factor {factor:.3f}, "
+            f"{d * 100:.1f} cm on from the TCP of the last perception result)")
     if follow_after == "grasped":
         assert code == ExitCode.OK
     else:
