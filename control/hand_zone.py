@@ -100,20 +100,6 @@ class HandZone:
         g = np.where(a * v >= 0.0, a * np.abs(a) / (2.0 * self._lim.max_jerk_mps3), 0.0)
         return max(0.0, float(np.linalg.norm(v + g)) - float(np.linalg.norm(v)))
 
-    def _curve_mps(self, d_eff_m: float, gain_mps: float, top_mps: float, brake_decel_mps2: float,
-                   near_hand_ok: bool) -> float:
-        """The braking curve's speed at ``d_eff_m`` less ``gain_mps``, the speed the arm still gains
-        before it slows (so the speed it reaches meets the curve), at most ``top_mps``. Where the
-        curve does not bind, the gain takes nothing: the motion's own limit holds it."""
-        scfg = self._scfg
-        curve = hand_speed_cap_mps(
-            d_eff_m, max_speed_mps=top_mps + gain_mps, slow_zone_m=scfg.hand_slow_zone_m,
-            slow_speed_mps=scfg.hand_slow_speed_mps, stop_m=scfg.hand_stop_m, brake_decel_mps2=brake_decel_mps2)
-        cap = min(top_mps, max(0.0, curve - gain_mps))
-        if near_hand_ok:
-            cap = max(cap, min(scfg.near_hand_speed_mps, scfg.hand_slow_speed_mps, top_mps))
-        return cap
-
     def cap_mps(
         self,
         hand: HandPoints | None,
@@ -156,7 +142,17 @@ class HandZone:
         # standoff at 0.37 m/s, and the pad came within 9 mm of a finger (bench seed 0, trial 8).
         hand_way_m = self.hand_approach_mps * (max(0.0, age_s) + t_react_s + speed / self._lim.max_accel_mps2)
         d_eff = d - speed * t_react_s - hand_way_m
-        cap = self._curve_mps(d_eff, gain_mps, top_mps, scfg.hand_brake_decel_mps2, near_hand_ok)
+        cap = hand_speed_cap_mps(
+            d_eff,
+            max_speed_mps=top_mps,
+            slow_zone_m=scfg.hand_slow_zone_m,
+            slow_speed_mps=scfg.hand_slow_speed_mps,
+            stop_m=scfg.hand_stop_m,
+            near_hand_ok=near_hand_ok,
+            near_hand_speed_mps=scfg.near_hand_speed_mps,
+            brake_decel_mps2=scfg.hand_brake_decel_mps2,
+            gain_mps=gain_mps,
+        )
         if p_target is not None and d_eff >= scfg.hand_slow_zone_m and cap < top_mps and \
                 is_retreat(p_cmd, p_target, d, hand.points_base, min_gain=0.0):
             # Outside the zone, on a way that does not close on the hand: the cap is the speed from
@@ -166,7 +162,9 @@ class HandZone:
             # toward the hand, that guarantee still holds; the gentler curve takes over again from
             # the next cycle. Without this the carry to the table, sideways and away from the
             # person, ran at 0.6-0.8 m/s with their hand 0.35-0.6 m from it.
-            recede_cap = self._curve_mps(d_eff, gain_mps, top_mps, self._lim.max_accel_mps2, False)
+            recede_cap = hand_speed_cap_mps(
+                d_eff, max_speed_mps=top_mps, slow_zone_m=scfg.hand_slow_zone_m, slow_speed_mps=scfg.hand_slow_speed_mps,
+                stop_m=scfg.hand_stop_m, brake_decel_mps2=self._lim.max_accel_mps2, gain_mps=gain_mps)
             if recede_cap > cap:
                 cap = recede_cap
                 self._events.add("hand_receding", f"not closing on the hand: up to {cap:.3f} m/s, {d:.3f} m from it",

@@ -61,6 +61,7 @@ def hand_speed_cap_mps(
     near_hand_ok: bool = False,
     near_hand_speed_mps: float = 0.0,
     brake_decel_mps2: float | None = None,
+    gain_mps: float = 0.0,
 ) -> float:
     """TCP speed cap at ``distance_m`` from the nearest hand point.
 
@@ -71,20 +72,21 @@ def hand_speed_cap_mps(
     it, but approaches ``stop_m`` asymptotically, so the last centimetres to a grasp took seconds.
     Outside it is ``max_speed_mps``, or with ``brake_decel_mps2`` the speed from which braking at
     that deceleration reaches ``slow_speed_mps`` at the zone's edge (so the arm arrives at the zone
-    already slow). With ``near_hand_ok`` (the grasp pose itself) the cap
-    does not fall below ``near_hand_speed_mps``.
+    already slow). ``gain_mps``, the speed the arm still gains before it can slow, comes off the
+    curve's speed, so that the speed it reaches meets the curve; where ``max_speed_mps`` is the
+    lower, it takes nothing. With ``near_hand_ok`` (the grasp pose itself) the cap does not fall
+    below ``near_hand_speed_mps``.
     """
+    edge = min(slow_speed_mps, max_speed_mps)
     if distance_m >= slow_zone_m:
         if brake_decel_mps2 is None:
             return max_speed_mps
-        edge_v = min(slow_speed_mps, max_speed_mps)
-        return min(max_speed_mps, math.sqrt(edge_v * edge_v + 2.0 * brake_decel_mps2 * (distance_m - slow_zone_m)))
-    edge = min(slow_speed_mps, max_speed_mps)
-    if slow_zone_m <= stop_m:
-        cap = 0.0
+        curve = math.sqrt(edge * edge + 2.0 * brake_decel_mps2 * (distance_m - slow_zone_m))
+    elif slow_zone_m <= stop_m:
+        curve = 0.0
     else:
-        cap = edge * math.sqrt(max(0.0, distance_m - stop_m) / (slow_zone_m - stop_m))
-    cap = max(0.0, min(edge, cap))
+        curve = min(edge, edge * math.sqrt(max(0.0, distance_m - stop_m) / (slow_zone_m - stop_m)))
+    cap = max(0.0, min(max_speed_mps, curve - gain_mps))
     if near_hand_ok:
         cap = max(cap, min(near_hand_speed_mps, edge))
     return cap
